@@ -1,0 +1,43 @@
+"""PID-based controller with gravity compensation (section "PID-Based Controller").
+
+q^I = k_P (x_d - x) + k_D (x_d' - x') + k_I int (x_d - x) dt   (eq. pid);
+q^B = [R_O q_1; W q_2]   (eqs. trans q 1, trans q 2);  w_b = q^B - c_gc  (eq. w Gv);
+v = G_b^T (G_b G_b^T)^{-1} w_b  (eq. psudo2).
+
+Eq. (trans q 2) prints the y' column as R_y R_x e_2; the y' axis in body coordinates is
+R_x R_y e_2 (the middle column of W, eq. omegaxyz), which is what is used here.
+"""
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+from .. import frames
+
+
+class PIDGains(NamedTuple):
+    kP: jnp.ndarray  # (6,) N/m and N m/rad
+    kD: jnp.ndarray  # (6,) N s/m and N m s/rad
+    kI: jnp.ndarray  # (6,) N/(m s) and N m/(rad s)
+
+
+DEFAULT_GAINS = dict(kP=(36.0, 36.0, 36.0, 4.0, 4.0, 6.0), kD=(12.0, 12.0, 12.0, 0.4, 0.4, 0.6),
+                     kI=(10.0, 10.0, 10.0, 4.0, 4.0, 6.0))
+POSITIVE = ("kP", "kD")
+
+
+def init(model):
+    """Controller state: the integral of the pose error (6,)."""
+    return jnp.zeros(6, dtype=model.nominal.m.dtype)
+
+
+def wrench(model, integral, x, ref, dt_c):
+    """Body wrench demanded by the PID-based controller (G_b v = w_b)."""
+    g, p = model.gains, model.nominal
+    xd, xd_dot, _ = ref
+    err = xd - x[0:6]
+    integral = integral + err * dt_c
+    q = g.kP * err + g.kD * (xd_dot - x[6:12]) + g.kI * integral
+    o = x[3:6]
+    R = frames.R_O(o)
+    c_gc = R @ jnp.array([0.0, 0.0, -1.0], dtype=x.dtype) * (p.m * p.g)  # eq. (grav comp)
+    return integral, jnp.concatenate([R @ q[0:3] - c_gc, frames.W(o) @ q[3:6]])

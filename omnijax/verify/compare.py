@@ -1,0 +1,253 @@
+"""Closed-loop comparison: the same SMC (robust term off, k = 0, as the paper's Simscape
+check) flies maneuver 3 on the MuJoCo multibody model and on omnijax's own plant.
+
+Both runs: initial state = reference pose at t = 0 with zero velocity, the controller at
+every 1 ms step, its output held over the step (zero-order hold), RK4 at 1 ms, float64.
+
+    python -m omnijax.verify.compare --config hedral --duration 30 --out results/mujoco
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from typing import NamedTuple
+
+import numpy as np
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+import jax.numpy as jnp  # noqa: E402
+
+from .. import configs  # noqa: E402
+from ..params import default_params  # noqa: E402
+from . import mujoco_model  # noqa: E402
+
+
+class Run(NamedTuple):
+    t: np.ndarray  # (N+1,) s
+    x: np.ndarray  # (N+1, 12) states at t
+    u: np.ndarray  # (N+1, nu) input applied over [t_k, t_k+1) (last row repeated)
+
+
+class Comparison(NamedTuple):
+    config: str
+    mujoco: Run
+    omnijax: Run
+    ref: np.ndarray  # (N+1, 6) x_d(t)
+    max_pos_m: float  # max_t |p_mj - p_oj|
+    max_att_deg: float  # max_t max_i |o_mj,i - o_oj,i|, deg
+    max_input_rel: float  # max_t max_i |u_mj - u_oj| / max|u_oj| per channel
+    omnijax_source: str
+    seconds: dict  # wall times
+
+
+def _ref_fn():
+    from ..trajectories import reference_fn
+
+    return reference_fn("m3")
+
+
+def _initial_state(ref_fn):
+    xd, _, _ = ref_fn(0.0)
+    return np.concatenate([np.asarray(xd, dtype=np.float64), np.zeros(6)])
+
+
+def _controller(cfg, params):
+    from ..control import make_controller
+
+    return make_controller("smc", cfg, params, gains=None, robust=False)
+
+
+def run_mujoco(cfg_name, params=None, duration=30.0, dt=1e-3, **model_kw) -> Run:
+    """The SMC (k = 0) flying maneuver 3 on the MuJoCo model."""
+    params = default_params(jnp.float64) if params is None else params
+    cfg = configs.get_config(cfg_name)
+    ref_fn = _ref_fn()
+    ctrl = _controller(cfg, params)
+    plant = mujoco_model.MujocoPlant.create(cfg.name, params, timestep=dt, **model_kw)
+
+    @jax.jit
+    def policy(cstate, x, t):
+        return ctrl.step(cstate, x, ref_fn(t))
+
+    n = int(round(duration / dt))
+    x0 = _initial_state(ref_fn)
+    plant.set_state(x0)
+    cstate = ctrl.init()
+    xs = np.empty((n + 1, 12))
+    us = np.empty((n + 1, cfg.nu))
+    x = x0
+    for k in range(n):
+        xs[k] = x
+        cstate, u = policy(cstate, jnp.asarray(x), k * dt)
+        u = np.asarray(u, dtype=np.float64)
+        if not np.all(np.isfinite(u)):
+            raise FloatingPointError(f"non-finite control at t = {k * dt:.3f} s on the MuJoCo model")
+        us[k] = u
+        plant.step(u)
+        x = plant.get_state(near=x)
+    xs[n] = x
+    us[n] = us[n - 1]
+    return Run(np.arange(n + 1) * dt, xs, us)
+
+
+def run_omnijax_rollout(cfg_name, params=None, duration=30.0, dt=1e-3) -> Run:
+    """Fallback omnijax side: the same controller on ``omnijax.plant`` with ``integrate.rk4_step``
+    (u held over each step), in one lax.scan."""
+    from .. import integrate, plant
+
+    params = default_params(jnp.float64) if params is None else params
+    cfg = configs.get_config(cfg_name)
+    ref_fn = _ref_fn()
+    ctrl = _controller(cfg, params)
+    n = int(round(duration / dt))
+
+    def body(carry, k):
+        cstate, x = carry
+        cstate, u = ctrl.step(cstate, x, ref_fn(k * dt))
+        x1 = integrate.rk4_step(lambda y: jnp.concatenate([y[6:12], plant.accelerations(cfg, params, y, u)]), x, dt)
+        return (cstate, x1), (x, u)
+
+    x0 = jnp.asarray(_initial_state(ref_fn))
+    (_, xn), (xs, us) = jax.jit(lambda c, x: jax.lax.scan(body, (c, x), jnp.arange(n)))(ctrl.init(), x0)
+    xs = np.concatenate([np.asarray(xs), np.asarray(xn)[None]])
+    us = np.asarray(us)
+    us = np.concatenate([us, us[-1:]])
+    return Run(np.arange(n + 1) * dt, xs, us)
+
+
+def run_omnijax(cfg_name, params=None, duration=30.0, dt=1e-3):
+    """omnijax's own simulator (``omnijax.simulate.simulate``); falls back to
+    ``run_omnijax_rollout`` when that module is not available. Returns (Run, source)."""
+    try:
+        from ..simulate import simulate
+    except ImportError:
+        return run_omnijax_rollout(cfg_name, params, duration, dt), "omnijax.plant + integrate.rk4_step (fallback)"
+    kw = {} if params is None else {"params": params}
+    res = simulate(cfg_name, "smc", "m3", duration=duration, dt=dt, control_dt=dt, robust=False,
+                   dtype=jnp.float64, **kw)
+    t, x, u = (np.asarray(a, dtype=np.float64) for a in (res.t, res.x, res.u))
+    if len(u) == len(x) - 1:
+        u = np.concatenate([u, u[-1:]])
+    return Run(t, x, u), "omnijax.simulate.simulate"
+
+
+def _align(a: Run, b: Run, dt):
+    """Rows of a and b at common time instants (by k = round(t / dt))."""
+    ka = np.rint(a.t / dt).astype(int)
+    kb = np.rint(b.t / dt).astype(int)
+    common, ia, ib = np.intersect1d(ka, kb, return_indices=True)
+    if len(common) < 2:
+        raise ValueError("the two runs share no time instants")
+    return (Run(a.t[ia], a.x[ia], a.u[ia]), Run(b.t[ib], b.x[ib], b.u[ib]))
+
+
+def compare(cfg_name="hedral", duration=30.0, dt=1e-3, params=None, omnijax_side="auto", **model_kw) -> Comparison:
+    cfg = configs.get_config(cfg_name)
+    t0 = time.perf_counter()
+    if omnijax_side == "rollout":
+        oj, src = run_omnijax_rollout(cfg.name, params, duration, dt), "omnijax.plant + integrate.rk4_step"
+    else:
+        oj, src = run_omnijax(cfg.name, params, duration, dt)
+    t1 = time.perf_counter()
+    mj = run_mujoco(cfg.name, params, duration, dt, **model_kw)
+    t2 = time.perf_counter()
+    mj, oj = _align(mj, oj, dt)
+    ref_fn = _ref_fn()
+    ref = np.stack([np.asarray(ref_fn(t)[0]) for t in mj.t[:: max(1, len(mj.t) // 3000)]])
+    dpos = np.linalg.norm(mj.x[:, 0:3] - oj.x[:, 0:3], axis=1)
+    datt = np.degrees(np.abs(mj.x[:, 3:6] - oj.x[:, 3:6])).max(axis=1)
+    scale = np.maximum(np.abs(oj.u).max(axis=0), 1e-12)
+    du = (np.abs(mj.u - oj.u) / scale).max()
+    return Comparison(cfg.name, mj, oj, ref, float(dpos.max()), float(datt.max()), float(du), src,
+                      {"omnijax": t1 - t0, "mujoco": t2 - t1})
+
+
+def plot(c: Comparison, path: str) -> str:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    mj, oj = c.mujoco, c.omnijax
+    nu = mj.u.shape[1]
+    fig, ax = plt.subplots(4, 3, figsize=(15, 13), constrained_layout=True)
+    names = ["X (m)", "Y (m)", "Z (m)", "phi (deg)", "theta (deg)", "psi (deg)"]
+    tref = mj.t[:: max(1, len(mj.t) // 3000)][: len(c.ref)]
+    for i in range(6):
+        a = ax[i // 3, i % 3]
+        s = 1.0 if i < 3 else 180 / np.pi
+        a.plot(tref, c.ref[:, i] * s, "k:", lw=1, label="reference")
+        a.plot(oj.t, oj.x[:, i] * s, "C0", lw=2, label="omnijax plant")
+        a.plot(mj.t, mj.x[:, i] * s, "C3--", lw=1.2, label="MuJoCo multibody")
+        a.set_ylabel(names[i])
+        a.grid(alpha=0.3)
+    ax[0, 0].legend(fontsize=8)
+    a = ax[2, 0]
+    for n in range(4):
+        a.plot(oj.t, oj.u[:, n], f"C{n}", lw=2, alpha=0.6)
+        a.plot(mj.t, mj.u[:, n], f"C{n}--", lw=1)
+    a.set_ylabel("omega_n (rad/s)  solid: omnijax, dashed: MuJoCo")
+    for j, (a, lo) in enumerate(((ax[2, 1], 4), (ax[2, 2], 8))):
+        if lo >= nu:
+            a.axis("off")
+            continue
+        for n in range(4):
+            a.plot(oj.t, np.degrees(oj.u[:, lo + n]), f"C{n}", lw=2, alpha=0.6)
+            a.plot(mj.t, np.degrees(mj.u[:, lo + n]), f"C{n}--", lw=1)
+        a.set_ylabel(("beta_n" if lo == 4 else "gamma_n") + " (deg)")
+    for a in ax[2]:
+        a.grid(alpha=0.3)
+    ax[3, 0].semilogy(mj.t, np.linalg.norm(mj.x[:, 0:3] - oj.x[:, 0:3], axis=1) + 1e-16)
+    ax[3, 0].axhline(0.01, color="r", ls=":", label="1 cm")
+    ax[3, 0].set_ylabel("|p_MuJoCo - p_omnijax| (m)")
+    ax[3, 0].legend(fontsize=8)
+    ax[3, 1].semilogy(mj.t, np.degrees(np.abs(mj.x[:, 3:6] - oj.x[:, 3:6])) + 1e-16)
+    ax[3, 1].axhline(0.5, color="r", ls=":")
+    ax[3, 1].legend(["phi", "theta", "psi", "0.5 deg"], fontsize=8)
+    ax[3, 1].set_ylabel("attitude difference (deg)")
+    scale = np.maximum(np.abs(oj.u).max(axis=0), 1e-12)
+    ax[3, 2].semilogy(mj.t, (np.abs(mj.u - oj.u) / scale).max(axis=1) + 1e-16)
+    ax[3, 2].set_ylabel("max relative input difference")
+    for a in ax[3]:
+        a.set_xlabel("t (s)")
+        a.grid(alpha=0.3, which="both")
+    fig.suptitle(f"{c.config}: SMC (k = 0), maneuver 3, MuJoCo multibody vs omnijax plant — "
+                 f"max |dp| = {c.max_pos_m:.2e} m, max |do| = {c.max_att_deg:.2e} deg")
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--config", default="hedral", help="hedral, tilt, tilt_hedral or all")
+    ap.add_argument("--duration", type=float, default=30.0)
+    ap.add_argument("--dt", type=float, default=1e-3)
+    ap.add_argument("--out", default="results/mujoco")
+    ap.add_argument("--omnijax-side", default="auto", choices=("auto", "rollout"),
+                    help="auto: omnijax.simulate (fallback: own rollout on omnijax.plant)")
+    ap.add_argument("--pos-tol", type=float, default=0.01)
+    ap.add_argument("--att-tol", type=float, default=0.5)
+    a = ap.parse_args(argv)
+    names = list(mujoco_model.HINGES) if a.config == "all" else [a.config]
+    ok = True
+    for name in names:
+        c = compare(name, a.duration, a.dt, omnijax_side=a.omnijax_side)
+        png = plot(c, os.path.join(a.out, f"{c.config}_m3.png"))
+        np.savez_compressed(os.path.join(a.out, f"{c.config}_m3.npz"), t=c.mujoco.t, x_mujoco=c.mujoco.x,
+                            u_mujoco=c.mujoco.u, x_omnijax=c.omnijax.x, u_omnijax=c.omnijax.u)
+        passed = c.max_pos_m <= a.pos_tol and c.max_att_deg <= a.att_tol
+        ok &= passed
+        print(f"{c.config}: max position difference {c.max_pos_m:.3e} m, max attitude difference "
+              f"{c.max_att_deg:.3e} deg, max relative input difference {c.max_input_rel:.3e} over "
+              f"{a.duration:g} s [{'PASS' if passed else 'FAIL'}]; omnijax side: {c.omnijax_source} "
+              f"({c.seconds['omnijax']:.1f} s), MuJoCo ({c.seconds['mujoco']:.1f} s); figure {png}")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

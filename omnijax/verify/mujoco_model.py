@@ -1,0 +1,315 @@
+"""The tilt-rotor airframes as MuJoCo multibody models, built from bodies and joints only.
+
+Nothing of omnijax's derived equations enters the model: MuJoCo gets the masses, the
+joint tree, the actuator geometry and gravity, and computes the dynamics itself. Only
+the *definitions* of the paper are used (section "Coordinate Systems and Rotation
+Matrices"): the arm vectors r_n, the rotor frames R_n, f_n = k_f omega_n^2 along z_n and
+the drag torques -tau_1, +tau_2, -tau_3, +tau_4 along z_n.
+
+Model
+-----
+* ``body`` on a free joint. Its frame origin is the CoG (``inertial pos="0 0 0"``), mass m,
+  diagonal inertia J. Frame axes = the paper's body axes xyz.
+* One rotor body per arm at r_1=[l,0,e], r_2=[-l,0,e], r_3=[0,-l,e], r_4=[0,l,e] (the thrust
+  point), on one hinge (Hedral, Tilt) or two nested hinges (Tilt-Hedral), with negligible
+  mass and inertia.
+* Hinge axes. The paper's rotations are passive: Rx(a) = [[1,0,0],[0,c,s],[0,-s,c]] is the
+  transpose of the active rotation about x by a, so the rotor frame's orientation in body
+  coordinates is R_n^T, and its z axis R_n^T e_z. A MuJoCo hinge rotates its child actively,
+  so R_n = Ry(beta) gives a hinge about +y with angle +beta; R_n = Ry(beta) Rx(gamma) gives
+  R_n^T = Rx(gamma)^T Ry(beta)^T: an outer hinge about +x (gamma) carrying an inner hinge
+  about its own +y (beta). ``rotor_axes_world`` / the tests check this numerically against
+  R_n^T e_z for random angles.
+* Thrust and drag: one ``motor`` actuator per rotor on a site at the rotor origin, with
+  gear = [0, 0, 1, 0, 0, s_n k_m / k_f] in the *site* frame and ctrl = k_f omega_n^2. The
+  wrench is thus re-evaluated in the rotor frame at every RK4 stage (an ``xfrc_applied``
+  would be frozen in world coordinates over a step, an O(omega dt) error in direction).
+* Servo drive (kinematic): before every step the hinge qpos is set to the commanded angle
+  and its qvel to zero (zero-order hold, as in omnijax, where the angles jump at the
+  control instants). To keep the hinge at that angle *during* the step, each hinge has a
+  large ``armature`` (default 1e4 kg m^2): the hinge row of the mass matrix is then
+  dominated by it, so qacc_hinge = (tau_hinge - M_hb qacc_b) / (M_hh) is ~1e-5 rad/s^2 for
+  the ~0.1 N m drag torque component about a Tilt-Hedral outer hinge, i.e. ~1e-11 rad over a
+  1 ms step, and the main body sees the full rotor wrench (a locked hinge transmits it
+  all): an ideal, non-backdrivable servo. A stiff position actuator on a 1e-6 kg m^2 rotor
+  would need kp*dt^2/I << 1 to be stable at dt = 1 ms, i.e. kp << 1 N m/rad, and would then
+  let the 0.1 N m drag torque deflect the hinge by ~0.1 rad, so it was rejected. A soft
+  equality constraint would transmit only a fraction d < 0.9999 of the hinge torque.
+* Gravity [0, 0, -g]; timestep 1 ms; RK4; no contacts, no damping, no friction.
+
+State conversion. x12 = [X, Y, Z, phi, theta, psi, rates]; R_O = Rx(phi) Ry(theta) Rz(psi)
+maps inertial -> body and MuJoCo's xmat maps body -> world, so xmat = R_O^T and the body
+quaternion is q_z(psi) q_y(theta) q_x(phi) (active, w-first). The free joint's qvel[0:3]
+is the world velocity of the body origin (the CoG) and qvel[3:6] the body-frame angular
+velocity omega_B = W(o) o_dot, W = [[1,0,-s_th],[0,c_ph,s_ph c_th],[0,-s_ph,c_ph c_th]].
+These are written here in numpy, independently of ``omnijax.frames``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+try:  # MuJoCo is optional for omnijax as a whole
+    import mujoco
+except ImportError:  # pragma: no cover
+    mujoco = None
+
+ARMS = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, -1.0], [0.0, 1.0]])  # r_n = [l*ARMS[n], e]
+DRAG_SIGN = (-1.0, 1.0, -1.0, 1.0)  # eq. (tau tot)
+_AXIS = {"x": "1 0 0", "y": "0 1 0", "z": "0 0 1"}
+
+# Hinge chain of each rotor, outermost first: (axis, angle name). From the paper's R_n:
+# R_n = R_a1(q1) R_a2(q2)  =>  R_n^T = Act_a2(q2) Act_a1(q1): outer hinge a2, inner a1.
+HINGES = {
+    "hedral": ((("y", "beta"),),) * 2 + ((("x", "beta"),),) * 2,
+    "tilt": ((("x", "beta"),),) * 2 + ((("y", "beta"),),) * 2,
+    "tilt_hedral": ((("x", "gamma"), ("y", "beta")),) * 2 + ((("y", "gamma"), ("x", "beta")),) * 2,
+}
+
+
+def config_name(cfg) -> str:
+    name = getattr(cfg, "name", cfg)
+    key = str(name).strip().lower().replace("-", "_").replace(" ", "_")
+    if key not in HINGES:
+        raise ValueError(f"no MuJoCo model for configuration {name!r}; fully-actuated ones: {sorted(HINGES)}")
+    return key
+
+
+def _f(x) -> str:
+    return repr(float(np.asarray(x, dtype=np.float64)))
+
+
+def _pvals(params) -> dict:
+    d = params._asdict() if hasattr(params, "_asdict") else dict(params)
+    out = {k: np.asarray(d[k], dtype=np.float64) for k in ("g", "m", "l", "e", "J", "k_f", "k_m")}
+    if out["J"].shape != (3,):
+        raise ValueError(f"J must have shape (3,), got {out['J'].shape}")
+    return out
+
+
+def build_mjcf(cfg, params, *, timestep: float = 1e-3, rotor_mass: float = 1e-12,
+               rotor_inertia: float = 1e-14, armature: float = 1e4) -> str:
+    """MJCF text of configuration ``cfg`` ('hedral', 'tilt', 'tilt_hedral' or a Configuration)."""
+    name = config_name(cfg)
+    p = _pvals(params)
+    l, e = float(p["l"]), float(p["e"])
+    ratio = float(p["k_m"] / p["k_f"])
+    J = p["J"]
+    rotor_inertial = (f'<inertial pos="0 0 0" mass="{_f(rotor_mass)}" '
+                      f'diaginertia="{_f(rotor_inertia)} {_f(rotor_inertia)} {_f(rotor_inertia)}"/>')
+    bodies = []
+    for n, chain in enumerate(HINGES[name]):
+        pos = np.array([l * ARMS[n, 0], l * ARMS[n, 1], e])
+        open_tags, close_tags = [], []
+        for k, (axis, ang) in enumerate(chain):
+            bpos = " ".join(_f(c) for c in pos) if k == 0 else "0 0 0"
+            last = k == len(chain) - 1
+            bname = f"rotor{n + 1}" if last else f"rotor{n + 1}_{ang}"
+            open_tags.append(
+                f'<body name="{bname}" pos="{bpos}">'
+                f'<joint name="{ang}{n + 1}" type="hinge" axis="{_AXIS[axis]}" armature="{_f(armature)}" '
+                f'damping="0" frictionloss="0" limited="false"/>{rotor_inertial}'
+                + (f'<site name="thrust{n + 1}" pos="0 0 0"/>' if last else "")
+            )
+            close_tags.append("</body>")
+        bodies.append("".join(open_tags) + "".join(close_tags))
+    actuators = "\n    ".join(
+        f'<motor name="prop{n + 1}" site="thrust{n + 1}" ctrllimited="false" forcelimited="false" '
+        f'gear="0 0 1 0 0 {_f(DRAG_SIGN[n] * ratio)}"/>'
+        for n in range(4)
+    )
+    body_sep = "\n      "
+    return f"""<mujoco model="omnijax_{name}">
+  <compiler angle="radian" autolimits="false"/>
+  <option timestep="{_f(timestep)}" integrator="RK4" gravity="0 0 {_f(-p['g'])}">
+    <flag contact="disable"/>
+  </option>
+  <worldbody>
+    <body name="body" pos="0 0 0">
+      <freejoint name="root"/>
+      <inertial pos="0 0 0" mass="{_f(p['m'])}" diaginertia="{_f(J[0])} {_f(J[1])} {_f(J[2])}"/>
+      {body_sep.join(bodies)}
+    </body>
+  </worldbody>
+  <actuator>
+    {actuators}
+  </actuator>
+</mujoco>
+"""
+
+
+def build_model(cfg, params, **kw):
+    """``mujoco.MjModel`` of ``build_mjcf(cfg, params, **kw)``."""
+    if mujoco is None:  # pragma: no cover
+        raise ImportError("mujoco is not installed")
+    return mujoco.MjModel.from_xml_string(build_mjcf(cfg, params, **kw))
+
+
+# ---------------------------------------------------------------------------------------
+# Euler kinematics (numpy, independent of omnijax.frames)
+
+def _act(axis: str, a: float) -> np.ndarray:
+    """Active rotation matrix about a coordinate axis."""
+    c, s = np.cos(a), np.sin(a)
+    if axis == "x":
+        return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+    if axis == "y":
+        return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+
+
+def body_to_world(o) -> np.ndarray:
+    """R_O^T = Act_z(psi) Act_y(theta) Act_x(phi): the body -> world matrix (MuJoCo xmat)."""
+    return _act("z", o[2]) @ _act("y", o[1]) @ _act("x", o[0])
+
+
+def euler_to_quat(o) -> np.ndarray:
+    """MuJoCo quaternion (w, x, y, z) of body_to_world(o)."""
+    def q(axis, a):
+        v = np.zeros(4)
+        v[0] = np.cos(a / 2)
+        v[{"x": 1, "y": 2, "z": 3}[axis]] = np.sin(a / 2)
+        return v
+
+    def mul(a, b):
+        w1, x1, y1, z1 = a
+        w2, x2, y2, z2 = b
+        return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                         w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
+
+    return mul(mul(q("z", o[2]), q("y", o[1])), q("x", o[0]))
+
+
+def xmat_to_euler(xmat, near=None) -> np.ndarray:
+    """(phi, theta, psi) with R_O = xmat^T = Rx(phi) Ry(theta) Rz(psi).
+
+    R_O[0] = [c_th c_ps, c_th s_ps, -s_th], R_O[1,2] = s_ph c_th, R_O[2,2] = c_ph c_th.
+    ``near``: phi and psi are shifted by multiples of 2 pi to lie closest to it (unwrapping)."""
+    R = np.asarray(xmat, dtype=np.float64).reshape(3, 3).T
+    theta = -np.arcsin(np.clip(R[0, 2], -1.0, 1.0))
+    psi = np.arctan2(R[0, 1], R[0, 0])
+    phi = np.arctan2(R[1, 2], R[2, 2])
+    o = np.array([phi, theta, psi])
+    if near is not None:
+        near = np.asarray(near, dtype=np.float64)
+        o[[0, 2]] += 2 * np.pi * np.round((near[[0, 2]] - o[[0, 2]]) / (2 * np.pi))
+    return o
+
+
+def W(o) -> np.ndarray:
+    sf, cf, st, ct = np.sin(o[0]), np.cos(o[0]), np.sin(o[1]), np.cos(o[1])
+    return np.array([[1.0, 0.0, -st], [0.0, cf, sf * ct], [0.0, -sf, cf * ct]])
+
+
+def W_dot(o, od) -> np.ndarray:
+    """dW/dt = dW/dphi phi' + dW/dtheta theta'."""
+    sf, cf, st, ct = np.sin(o[0]), np.cos(o[0]), np.sin(o[1]), np.cos(o[1])
+    dphi = np.array([[0.0, 0.0, 0.0], [0.0, -sf, cf * ct], [0.0, -cf, -sf * ct]])
+    dth = np.array([[0.0, 0.0, -ct], [0.0, 0.0, -sf * st], [0.0, 0.0, -cf * st]])
+    return dphi * od[0] + dth * od[1]
+
+
+def check_W(o) -> None:
+    if abs(np.cos(o[1])) < 1e-9:
+        raise ValueError(f"Euler kinematics singular at theta = {np.degrees(o[1]):.6f} deg")
+
+
+# ---------------------------------------------------------------------------------------
+
+@dataclass
+class MujocoPlant:
+    """A MuJoCo model of one airframe with x12 <-> (qpos, qvel) conversion and a servo drive."""
+
+    cfg_name: str
+    model: object
+    data: object
+    k_f: float
+
+    @classmethod
+    def create(cls, cfg, params, **kw) -> "MujocoPlant":
+        name = config_name(cfg)
+        model = build_model(name, params, **kw)
+        return cls(name, model, mujoco.MjData(model), float(np.asarray(params.k_f)))
+
+    # -- indices
+    @property
+    def nu(self) -> int:
+        return 12 if self.cfg_name == "tilt_hedral" else 8
+
+    def hinge_addr(self):
+        """[(qpos adr, dof adr, index into u)] for every hinge."""
+        out = []
+        for n, chain in enumerate(HINGES[self.cfg_name]):
+            for _, ang in chain:
+                j = self.model.joint(f"{ang}{n + 1}")
+                idx = (4 if ang == "beta" else 8) + n
+                out.append((int(j.qposadr[0]), int(j.dofadr[0]), idx))
+        return out
+
+    # -- state
+    def set_state(self, x) -> None:
+        x = np.asarray(x, dtype=np.float64)
+        check_W(x[3:6])
+        d = self.data
+        d.qpos[0:3] = x[0:3]
+        d.qpos[3:7] = euler_to_quat(x[3:6])
+        d.qvel[0:3] = x[6:9]
+        d.qvel[3:6] = W(x[3:6]) @ x[9:12]
+
+    def get_state(self, near=None) -> np.ndarray:
+        """x12 from the free joint; ``near`` (x12 or its attitude) unwraps phi and psi."""
+        d = self.data
+        xmat = np.empty(9)
+        mujoco.mju_quat2Mat(xmat, d.qpos[3:7] / np.linalg.norm(d.qpos[3:7]))
+        o_near = None if near is None else np.asarray(near)[3:6] if np.size(near) == 12 else near
+        o = xmat_to_euler(xmat, o_near)
+        check_W(o)
+        od = np.linalg.solve(W(o), d.qvel[3:6])
+        return np.concatenate([d.qpos[0:3], o, d.qvel[0:3], od])
+
+    # -- inputs
+    def apply_input(self, u) -> None:
+        """Servo angles (kinematic: qpos set, qvel zero) and propeller thrust ctrl = k_f omega^2."""
+        u = np.asarray(u, dtype=np.float64)
+        if u.shape != (self.nu,):
+            raise ValueError(f"u must have shape ({self.nu},) for {self.cfg_name}, got {u.shape}")
+        for qadr, dadr, idx in self.hinge_addr():
+            self.data.qpos[qadr] = u[idx]
+            self.data.qvel[dadr] = 0.0
+        self.data.ctrl[:] = self.k_f * u[0:4] ** 2
+
+    def accelerations(self, x, u) -> np.ndarray:
+        """x_ddot (6,) = [X'', Y'', Z'', phi'', theta'', psi''] from mj_forward at (x, u)."""
+        self.set_state(x)
+        self.apply_input(u)
+        mujoco.mj_forward(self.model, self.data)
+        return self.euler_accelerations(x)
+
+    def euler_accelerations(self, x) -> np.ndarray:
+        o, od = np.asarray(x[3:6]), np.asarray(x[9:12])
+        alpha_B = self.data.qacc[3:6]
+        o_dd = np.linalg.solve(W(o), alpha_B - W_dot(o, od) @ od)
+        return np.concatenate([self.data.qacc[0:3], o_dd])
+
+    def hinge_qacc(self) -> np.ndarray:
+        return np.array([self.data.qacc[dadr] for _, dadr, _ in self.hinge_addr()])
+
+    def step(self, u) -> None:
+        """One timestep with u held (zero-order hold)."""
+        self.apply_input(u)
+        mujoco.mj_step(self.model, self.data)
+
+    def rotor_axes_world(self) -> np.ndarray:
+        """(4, 3) z axes of the rotor frames in world coordinates (after mj_kinematics)."""
+        return np.stack([self.data.site(f"thrust{n + 1}").xmat.reshape(3, 3)[:, 2] for n in range(4)])
+
+    def rotor_axes_body(self) -> np.ndarray:
+        """(4, 3) z axes of the rotor frames in body coordinates: should equal R_n^T e_z."""
+        Rb = self.data.body("body").xmat.reshape(3, 3)
+        return self.rotor_axes_world() @ Rb  # rows: Rb^T a
+
+    def rotor_positions_body(self) -> np.ndarray:
+        Rb = self.data.body("body").xmat.reshape(3, 3)
+        x0 = self.data.body("body").xpos
+        return np.stack([(self.data.site(f"thrust{n + 1}").xpos - x0) @ Rb for n in range(4)])
