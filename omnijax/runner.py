@@ -1,0 +1,94 @@
+"""The chunked, vmapped runner: thousands of draws of one cell, on every local device.
+
+Chunks have a fixed shape (the last one padded), so one compilation serves a whole cell,
+and every cell that shares its static ``Sim``. Draw ``i`` always uses the key
+``fold_in(PRNGKey(seed), i)``, so rows do not depend on chunk size or device count.
+"""
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, PartitionSpec as P
+
+from . import control, perturbations, trajectories
+from .params import Params, default_params, validate
+from .rollout import CellInputs, Sim, default_criteria, default_limits, rollout
+
+TRACES = {"count": 0}  # incremented each time a chunk function is traced (tests: no recompilation)
+
+
+def make_cell(sim: Sim, maneuver="m3", params: dict | Params | None = None, gains: dict | None = None,
+              perturbations_spec=None, omega_max=1500.0, angle_max_deg=90.0, criteria: dict | None = None,
+              dtype=jnp.float32) -> CellInputs:
+    """Traced inputs of one cell from user-level settings (validated)."""
+    if isinstance(params, Params):
+        validate(params)
+        nominal = Params(*(jnp.asarray(x, dtype) for x in params))
+    else:
+        nominal = default_params(dtype, **(params or {}))
+    traj = trajectories.Trajectory(*(jnp.asarray(a, dtype) for a in trajectories.get_maneuver(maneuver)))
+    return CellInputs(
+        nominal=nominal,
+        gains=control.make_gains(sim.controller, gains, dtype),
+        traj=traj,
+        pert=perturbations.build(perturbations_spec or [], dtype),
+        limits=default_limits(sim.cfg, omega_max, angle_max_deg, dtype),
+        crit=default_criteria(dtype, **(criteria or {})),
+    )
+
+
+@functools.lru_cache(maxsize=64)
+def _chunk_fn(sim: Sim, devices: tuple) -> Callable:
+    """jit(shard_map(vmap(rollout))) for one static Sim over ``devices``."""
+
+    def per_device(cell, kappas, idx, seed):
+        TRACES["count"] += 1
+        keys = jax.vmap(lambda i: perturbations.draw_key(seed, i))(idx)
+        return jax.vmap(lambda k, key: rollout(sim, cell, k, key))(kappas, keys)
+
+    mesh = Mesh(np.array(devices), ("d",))
+    fn = jax.shard_map(per_device, mesh=mesh, in_specs=(P(), P("d"), P("d"), P()), out_specs=P("d"), check_vma=False)
+    return jax.jit(fn)
+
+
+def local_devices(n: int | None = None) -> tuple:
+    devs = jax.local_devices()
+    return tuple(devs if n is None else devs[:n])
+
+
+def run_draws(sim: Sim, cell: CellInputs, seed: int, draws, kappa=1.0, chunk: int = 1024, devices=None,
+              on_chunk: Callable | None = None) -> dict:
+    """Run draws (global indices) of one cell; returns {column: np.ndarray} with one entry per draw.
+
+    ``kappa`` is a scalar or one value per draw; ``chunk`` is rounded up to a multiple of the
+    device count; ``on_chunk(done, total)`` is called after each chunk (progress)."""
+    devices = local_devices() if devices is None else tuple(devices)
+    draws = np.asarray(draws, dtype=np.int64)
+    n = len(draws)
+    if n == 0:
+        raise ValueError("no draws to run")
+    kappas = np.broadcast_to(np.asarray(kappa, dtype=np.float64), (n,))
+    nd = len(devices)
+    size = -(-min(chunk, n) // nd) * nd
+    fn = _chunk_fn(sim, devices)
+    f = cell.nominal.m.dtype
+    parts = []
+    for start in range(0, n, size):
+        idx = draws[start:start + size]
+        kap = kappas[start:start + size]
+        pad = size - len(idx)
+        if pad:
+            idx = np.concatenate([idx, np.repeat(idx[-1:], pad)])
+            kap = np.concatenate([kap, np.repeat(kap[-1:], pad)])
+        out = fn(cell, jnp.asarray(kap, f), jnp.asarray(idx, jnp.uint32), jnp.uint32(seed))
+        out = jax.tree.map(lambda a: np.asarray(a)[: size - pad], out)
+        parts.append(out)
+        if on_chunk is not None:
+            on_chunk(min(start + size, n), n)
+    metrics = {k: np.concatenate([p[0][k] for p in parts]) for k in parts[0][0]}
+    sampled = {k: np.concatenate([p[1][k] for p in parts]) for k in parts[0][1]}
+    return {"draw": draws, **metrics, **sampled}
