@@ -170,9 +170,9 @@ def rank(cfg: Configuration, p: Params | None = None) -> int:
     """Numerical rank of G_b (scaled by 1/k_f so that the tolerance is meaningful)."""
     from .params import default_params
 
-    p = default_params(jnp.float64) if p is None else p
+    p = default_params(jnp.float32) if p is None else p
     M = np.asarray(G_b(cfg, p), dtype=np.float64) / float(p.k_f)
-    return int(np.linalg.matrix_rank(M, tol=1e-9))
+    return int(np.linalg.matrix_rank(M, tol=1e-5))
 
 
 def require_full_rank(cfg: Configuration, what: str = "a fully-actuated controller") -> None:

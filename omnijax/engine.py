@@ -60,10 +60,16 @@ def run_chunk(cell: dict, draws, devices=None, chunk: int | None = None) -> pd.D
     draws = np.asarray(draws)
     chunk = len(draws) if chunk is None else chunk
     seed = int(cell.get("seed", 0))
+    # Without random perturbations every draw is the same run: run one, repeat its row.
+    same = perturbations.is_deterministic(cell.get("perturbations") or [])
+    todo = draws[:1] if same else draws
     if cell.get("mode", "simulate") == "bisect":
-        res = bisect.search(sim, inputs, seed, draws, bisect.PassCriterion.from_dict(cell.get("pass")),
+        res = bisect.search(sim, inputs, seed, todo, bisect.PassCriterion.from_dict(cell.get("pass")),
                             **(cell.get("bisect") or {}), chunk=chunk, devices=devices)
     else:
-        res = runner.run_draws(sim, inputs, seed, draws, kappa=float(cell.get("kappa", 1.0)), chunk=chunk,
+        res = runner.run_draws(sim, inputs, seed, todo, kappa=float(cell.get("kappa", 1.0)), chunk=chunk,
                                devices=devices)
+    if same:
+        res = {k: np.repeat(np.asarray(v)[:1], len(draws), axis=0) for k, v in res.items()}
+        res["draw"] = draws
     return rows(cell, res)

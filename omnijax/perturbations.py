@@ -234,3 +234,14 @@ def sample(ps: PerturbationSet, nominal: Params, limits, key, nu: int, dt: float
     values.update({f"bldc_gain_{i + 1}": gain[i] for i in range(4)})
     values.update({f"servo_gain_{i + 1}": gain[4 + i] for i in range(ns)})
     return Draw(plant, ctrl, act, a_const, xi), values
+
+
+def is_deterministic(specs) -> bool:
+    """True when no enabled kind draws anything at random: every draw is then the same run."""
+    for s in normalize(specs):
+        lo, hi, _, sd, normal = _dist(s["magnitude"], s["kind"])
+        if s["kind"] == "random_disturbance" and not (lo == hi and not normal):
+            return False
+        if (normal and sd > 0) or lo != hi or s.get("sign") == "random":
+            return False
+    return True

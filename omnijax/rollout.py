@@ -108,6 +108,12 @@ def default_criteria(dtype=jnp.float32, settle_pos=0.01, settle_att_deg=0.5, div
                        min_cos_theta)))
 
 
+def disturbance(sim: Sim, draw: perturbations.Draw, j):
+    """a_d (6,) at plant step j (eq. cd): constant part plus xi g, held for ``dist_every`` steps."""
+    xi = draw.xi[jnp.minimum(j // sim.dist_every, sim.n_dist - 1)]
+    return draw.a_const + jnp.concatenate([xi * draw.plant.g, jnp.zeros(4, xi.dtype)])
+
+
 class Carry(NamedTuple):
     x: jnp.ndarray
     cstate: jnp.ndarray
@@ -145,8 +151,7 @@ def rollout(sim: Sim, cell: CellInputs, kappa, key):
         wrench = Gb_true @ v
         axes = jnp.einsum("nkj,j->nk", P, configs.forward(cfg, u.at[0:4].set(1.0)))
         h = draw.plant.J_r * ((spin * u[0:4])[:, None] * axes).sum(axis=0)  # rotor angular momentum
-        xi = draw.xi[jnp.minimum(j // sim.dist_every, sim.n_dist - 1)]
-        a_d = draw.a_const + jnp.concatenate([xi * draw.plant.g, jnp.zeros(4, f)])
+        a_d = disturbance(sim, draw, j)
 
         def f_x(xx):
             w = frames.W(xx[3:6]) @ xx[9:12]
@@ -179,10 +184,11 @@ def rollout(sim: Sim, cell: CellInputs, kappa, key):
         # Failure checks on the new state; a failed draw keeps its last good state and metrics.
         err_p = jnp.linalg.norm(x[0:3] - ref[0][0:3])
         err_o = jnp.linalg.norm(x[3:6] - ref[0][3:6])
-        status = jnp.where(~jnp.all(jnp.isfinite(x)) | ~jnp.all(jnp.isfinite(u_cmd)), metrics.NONFINITE,
-                 jnp.where(jnp.abs(jnp.cos(x[4])) < crit.min_cos_theta, metrics.SINGULAR,
-                 jnp.where((err_p > crit.diverge_pos) | (err_o > crit.diverge_att), metrics.DIVERGED,
-                           metrics.OK))).astype(jnp.int32)
+        singular = (jnp.abs(jnp.cos(c.x[4])) < crit.min_cos_theta) | (jnp.abs(jnp.cos(x[4])) < crit.min_cos_theta)
+        finite = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(u_cmd))
+        diverged = (err_p > crit.diverge_pos) | (err_o > crit.diverge_att)
+        status = jnp.where(singular, metrics.SINGULAR, jnp.where(~finite, metrics.NONFINITE,
+                           jnp.where(diverged, metrics.DIVERGED, metrics.OK))).astype(jnp.int32)
         status = jnp.where(alive, status, c.status)
         keep = alive & (status == metrics.OK)
         kept = jax.tree.map(lambda a, b: jnp.where(keep, a, b), (x, cstate, act, u_cmd, acc), tuple(c[:5]))

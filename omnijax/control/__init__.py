@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -78,7 +79,7 @@ class Controller:
         self.kind = get_controller(kind)
         self.cfg = configs.get_config(cfg) if isinstance(cfg, str) else cfg
         configs.require_full_rank(self.cfg, f"the {self.kind} controller")
-        nominal = default_params(jnp.float64) if nominal is None else nominal
+        nominal = default_params(jax.dtypes.canonicalize_dtype(jnp.float64)) if nominal is None else nominal
         g = gains if isinstance(gains, GAINS[self.kind]) else make_gains(self.kind, gains, nominal.m.dtype, robust)
         self.model = control_model(self.cfg, nominal, g)
         self.dt_c = dt_c

@@ -1,0 +1,135 @@
+"""From a normalized sweep to cells: the grid's cartesian product, crossed with the zipped lists.
+
+Each cell is a JSON-able dict in the format of ``omnijax.engine`` (see its docstring), with a
+stable ``cell_id`` (``c0000``, its index in expansion order) and ``labels``: the cell's
+coordinates as table columns (cell_id, config, controller, maneuver, perturbation, one
+column per overridden parameter, gains). Expansion order: grid axes in the order of
+``schema.AXES`` (the last varies fastest), then the zipped lists, fastest of all.
+"""
+from __future__ import annotations
+
+import itertools
+import json
+
+from .schema import AXES, AXIS_DEFAULTS, SweepError
+
+
+def coordinates(sweep: dict) -> list[dict]:
+    """Per cell, {axis: (value, path)}; path is e.g. 'grid.config[1]' or None for a default."""
+    grid = [[(axis, v, f"grid.{axis}[{i}]") for i, v in enumerate(sweep["grid"][axis])]
+            for axis in AXES if axis in sweep["grid"]]
+    zipped = sweep["zip"]
+    n_zip = len(next(iter(zipped.values()))) if zipped else 1
+    zip_points = [[(axis, zipped[axis][i], f"zip.{axis}[{i}]") for axis in AXES if axis in zipped]
+                  for i in range(n_zip)]
+    out = []
+    for gpoint, zpoint in itertools.product(itertools.product(*grid), zip_points):
+        coord = {axis: (v, path) for axis, v, path in (*gpoint, *zpoint)}
+        for axis in AXES:
+            if axis not in coord and axis in AXIS_DEFAULTS:
+                coord[axis] = (AXIS_DEFAULTS[axis], None)
+        out.append(coord)
+    return out
+
+
+def maneuver_label(m) -> str:
+    """'m3' for a named maneuver, 'helix(radius=1.0,period=10)' for a mapping."""
+    if isinstance(m, str):
+        return m
+    args = ",".join(f"{k}={json.dumps(v)}" for k, v in m.items() if k != "kind")
+    return f"{m.get('kind')}({args})"
+
+
+def gains_label(g: dict) -> str:
+    return ",".join(f"{k}={json.dumps(v)}" for k, v in g.items()) or "default"
+
+
+def label_columns(sweep: dict) -> list[str]:
+    """The columns that identify a cell in the rows (labels, plus kappa when it is swept)."""
+    cells_ = cells(sweep)
+    cols = list(cells_[0]["labels"]) if cells_ else []
+    if "kappa" in sweep["grid"] or "kappa" in sweep["zip"]:
+        cols.append("kappa")  # a result column already; a label would duplicate it
+    return cols
+
+
+def cells(sweep: dict) -> list[dict]:
+    """The cell dicts of a normalized sweep, in expansion order."""
+    from .. import perturbations
+    from ..params import PAPER
+
+    coords = coordinates(sweep)
+    width = max(4, len(str(len(coords) - 1)))
+    param_keys = list(dict.fromkeys(k for c in coords for k in c["params"][0]))
+    scalar = {k: all(isinstance(c["params"][0].get(k, PAPER[k]), (int, float)) for c in coords) for k in param_keys}
+    with_gains = any(c["gains"][0] for c in coords)
+    out = []
+    for i, c in enumerate(coords):
+        v = {axis: val for axis, (val, _) in c.items()}
+        cell_id = f"c{i:0{width}d}"
+        labels = dict(cell_id=cell_id, config=v["config"], controller=v["controller"],
+                      maneuver=maneuver_label(v["maneuver"]), perturbation=perturbations.label(v["perturbations"]))
+        for k in param_keys:
+            val = v["params"].get(k, PAPER[k])
+            labels[k] = float(val) if scalar[k] else json.dumps(val)
+        if with_gains:
+            labels["gains"] = gains_label(v["gains"])
+        cell = dict(cell_id=cell_id, config=v["config"], controller=v["controller"], maneuver=v["maneuver"],
+                    params=v["params"], gains=v["gains"], perturbations=v["perturbations"],
+                    limits=sweep["limits"], sim=sweep["sim"], criteria=sweep["criteria"], mode=sweep["mode"],
+                    seed=sweep["seed"], labels=labels)
+        if sweep["mode"] == "bisect":
+            cell.update({"bisect": sweep["bisect"], "pass": sweep["pass"]})
+        else:
+            cell["kappa"] = v["kappa"]
+        out.append(cell)
+    return out
+
+
+def check_cells(sweep: dict, source: str, cells_: list[dict] | None = None) -> dict:
+    """Build every cell with ``engine.build`` (no compilation); returns {cell_id: Sim}.
+
+    Raises SweepError naming the file, the cell and its grid coordinates."""
+    from .. import engine
+
+    cells_ = cells(sweep) if cells_ is None else cells_
+    coords = coordinates(sweep)
+    seen, sims = {}, {}
+    for cell, coord in zip(cells_, coords):
+        key = json.dumps({k: v for k, v in cell.items() if k not in ("labels", "cell_id")}, sort_keys=True)
+        if key not in seen:
+            try:
+                seen[key] = engine.build(cell)[0]
+            except (ValueError, TypeError) as err:
+                where = ", ".join(f"{path}={val!r}" for val, path in coord.values() if path)
+                raise SweepError(f"{source}: cell {cell['cell_id']} ({where}): {err}") from None
+        sims[cell["cell_id"]] = seen[key]
+    return sims
+
+
+def summary(sweep: dict, cells_: list[dict], sims: dict) -> str:
+    """A few lines on what a sweep will run (``omnijax validate``)."""
+    import pandas as pd
+
+    n, d, ch = len(cells_), sweep["draws"], sweep["chunk"]
+    parts = n * -(-d // ch)
+    axes = lambda sec: " x ".join(f"{a} ({len(v)})" for a, v in sweep[sec].items()) or "-"  # noqa: E731
+    groups = len(set(sims.values()))
+    lines = [f"sweep {sweep['name']!r}, mode {sweep['mode']}: {n} cells x {d} draws = {n * d} draws "
+             f"in {parts} parts of <= {min(ch, d)} draws (seed {sweep['seed']})",
+             f"grid: {axes('grid')}", f"zip: {axes('zip')}",
+             f"compiled groups: {groups} (distinct configuration, controller and sim)",
+             f"output: {sweep['output']}"]
+    table = pd.DataFrame([c["labels"] for c in cells_])
+    shown = table if n <= 40 else pd.concat([table.head(20), table.tail(5)])
+    lines.append(shown.to_string(index=False))
+    if n > 40:
+        lines.append(f"... ({n - 25} more cells not shown)")
+    dup = table.drop(columns="cell_id").duplicated(keep=False)
+    if dup.any():
+        lines.append(f"note: cells {', '.join(table.cell_id[dup])} share the same labels; tables keep them apart "
+                     "by cell_id")
+    return "\n".join(lines)
+
+
+__all__ = ["cells", "check_cells", "coordinates", "label_columns", "summary", "SweepError"]

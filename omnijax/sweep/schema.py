@@ -1,0 +1,291 @@
+"""The sweep file: read it (``yaml.safe_load`` only), check every key, fill defaults.
+
+``load(path)`` returns the normalized sweep, a plain JSON-able dict whose every section is
+present with its defaults filled; ``check(raw, source)`` does the same for a dict already in
+memory. Nothing here runs a simulation; the deep checks of each expanded cell are in
+``expand.check_cells``. Every error is a ``SweepError`` whose message names the file, the
+path of the field (``grid.perturbations[2].kind``) and what was expected. The schema is
+documented in ``sweeps/README.md``.
+"""
+from __future__ import annotations
+
+import difflib
+import inspect
+import math
+import re
+
+import yaml
+
+AXES = ("config", "controller", "maneuver", "params", "perturbations", "gains", "kappa")
+AXIS_DEFAULTS = dict(controller="smc", maneuver="m3", params={}, perturbations=[], gains={}, kappa=1.0)
+MODES = ("simulate", "bisect")
+TABLES = ("metrics", "npcf", "uif")
+NAME_RE = re.compile(r"^[A-Za-z0-9_-]+$")
+# PyYAML (YAML 1.1) reads 1e-3 as a string; such strings are taken as numbers.
+_SCI_RE = re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+$")
+
+
+class SweepError(ValueError):
+    """A sweep file that cannot run; the message says where and why."""
+
+
+def _fail(source, path, msg):
+    raise SweepError(f"{source}: {path}: {msg}" if path else f"{source}: {msg}")
+
+
+def _kind(v) -> str:
+    return {dict: "a mapping", list: "a list", str: "a string", bool: "a boolean", type(None): "null"}.get(
+        type(v), type(v).__name__)
+
+
+def _number(source, path, v, *, lo=None, strict=False, integer=False, null=False):
+    """A finite number (int if ``integer``), >= lo (> lo if ``strict``); None if ``null``."""
+    if v is None and null:
+        return None
+    want = "an integer" if integer else "a number"
+    ok = isinstance(v, int) if integer else isinstance(v, (int, float))
+    if isinstance(v, bool) or not ok or not math.isfinite(v):
+        _fail(source, path, f"expected {want}{' or null' if null else ''}, got {_kind(v)} {v!r}")
+    if lo is not None and (v <= lo if strict else v < lo):
+        _fail(source, path, f"expected {want} {'>' if strict else '>='} {lo}, got {v!r}")
+    return v if integer else float(v)
+
+
+def _mapping(source, path, v, allowed=None):
+    if not isinstance(v, dict):
+        _fail(source, path, f"expected a mapping, got {_kind(v)} {v!r}")
+    if allowed is not None:
+        for key in v:
+            if key not in allowed:
+                near = difflib.get_close_matches(str(key), list(allowed), n=1)
+                hint = f" (did you mean {near[0]!r}?)" if near else ""
+                _fail(source, f"{path}.{key}" if path else str(key),
+                      f"unknown key{hint}; expected one of {list(allowed)}")
+    return v
+
+
+def _choice(source, path, v, choices):
+    if v not in choices:
+        _fail(source, path, f"expected one of {list(choices)}, got {v!r}")
+    return v
+
+
+def _sci(v):
+    """Numbers that YAML 1.1 left as strings ('1e-3') become floats, recursively."""
+    if isinstance(v, str) and _SCI_RE.match(v.strip()):
+        return float(v)
+    if isinstance(v, dict):
+        return {k: _sci(x) for k, x in v.items()}
+    if isinstance(v, list):
+        return [_sci(x) for x in v]
+    return v
+
+
+def read(path) -> dict:
+    """The raw mapping of a sweep file, parsed with ``yaml.safe_load``."""
+    source = str(path)
+    try:
+        with open(path, encoding="utf-8") as fh:
+            text = fh.read()
+    except UnicodeDecodeError:
+        _fail(source, "", "cannot read: not a UTF-8 text file (expected a YAML sweep file)")
+    except OSError as err:
+        _fail(source, "", f"cannot read: {err.strerror or err}")
+    try:
+        raw = yaml.safe_load(text)
+    except yaml.constructor.ConstructorError as err:
+        mark = err.problem_mark
+        where = f"line {mark.line + 1}" if mark else ""
+        tag = re.search(r"tag '([^']*)'", str(err.problem))
+        _fail(source, where, f"YAML tag {tag.group(1) if tag else ''!r} is not allowed; sweep files hold plain "
+                             "YAML only (mappings, lists, strings, numbers; no object tags)")
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        _fail(source, where, f"not valid YAML: {getattr(err, 'problem', None) or err}")
+    if raw is None:
+        _fail(source, "", "empty file; expected a mapping with at least 'name' and 'grid'")
+    if not isinstance(raw, dict):
+        _fail(source, "", f"expected a mapping of sweep settings at the top level, got {_kind(raw)}")
+    return _sci(raw)
+
+
+def load(path) -> dict:
+    """Read and check a sweep file; returns the normalized sweep."""
+    return check(read(path), str(path))
+
+
+def _defaults():
+    from .. import engine, rollout
+
+    crit = {k: p.default for k, p in inspect.signature(rollout.default_criteria).parameters.items() if k != "dtype"}
+    return dict(engine.SIM_DEFAULTS), dict(engine.LIMIT_DEFAULTS), crit
+
+
+def _section(source, raw, key, defaults, check_value):
+    """A flat mapping of numbers, defaults filled; ``check_value(path, key, value)`` checks one."""
+    given = _mapping(source, key, raw.get(key) or {}, list(defaults))
+    return {k: check_value(f"{key}.{k}", k, given[k]) if k in given else v for k, v in defaults.items()}
+
+
+def _check_sim(source, raw, sim_defaults):
+    def value(path, key, v):
+        if key == "dtype":
+            return _choice(source, path, v, ("float32", "float64"))
+        return _number(source, path, v, lo=0, strict=key != "eval_start")
+
+    sim = _section(source, raw, "sim", {**sim_defaults, "control_dt": None}, value)
+    if sim["control_dt"] is None:  # default: one control update per plant step
+        sim["control_dt"] = sim["dt"]
+    return sim
+
+
+def _check_axis_values(source, path, axis, values):
+    """One grid or zip axis: a list of values, each checked alone."""
+    if axis not in ("perturbations",) and not isinstance(values, list):
+        values = [values]  # a single value is a one-point axis
+    if not isinstance(values, list):
+        _fail(source, path, f"expected a list of perturbation sets (each a list of perturbation specs, [] for "
+                            f"nominal), got {_kind(values)} {values!r}")
+    if not values:
+        _fail(source, path, "empty list; an axis needs at least one value")
+    out = []
+    for i, v in enumerate(values):
+        w = f"{path}[{i}]"
+        try:
+            out.append(_axis_value(source, w, axis, v))
+        except SweepError:
+            raise
+        except (ValueError, TypeError) as err:
+            msg = str(err)
+            _fail(source, "" if msg.startswith(w) else w, msg)
+    return out
+
+
+def _axis_value(source, w, axis, v):
+    """One value of an axis, checked by the core's own lookups, in canonical form."""
+    from .. import configs, control, perturbations, trajectories
+    from ..params import default_params
+
+    if axis in ("config", "controller") and not isinstance(v, str):
+        _fail(source, w, f"expected a {'configuration' if axis == 'config' else 'controller'} name, "
+                         f"got {_kind(v)} {v!r}")
+    if axis == "config":
+        return configs.get_config(v).name
+    if axis == "controller":
+        return control.get_controller(v)
+    if axis == "maneuver":
+        if not isinstance(v, (str, dict)):
+            _fail(source, w, f"expected a maneuver name or a mapping with 'kind', got {_kind(v)} {v!r}")
+        trajectories.get_maneuver(v)
+        if isinstance(v, str):
+            key = v.strip().lower().replace("maneuver", "m").replace("_", "").replace(" ", "")
+            return key if key in trajectories.MANEUVERS else v
+        return v
+    if axis in ("params", "gains"):
+        _mapping(source, w, v)
+        if axis == "params":
+            default_params(**v)
+        return v
+    if axis == "perturbations":
+        if not isinstance(v, list):
+            _fail(source, w, f"expected a perturbation set: a list of perturbation specs ([] for nominal), "
+                             f"got {_kind(v)} {v!r}")
+        perturbations.normalize(v, w)
+        return v
+    return _number(source, w, v, lo=0)  # kappa
+
+
+def _check_axes(source, raw, key):
+    given = _mapping(source, key, raw.get(key) or {}, list(AXES))
+    # Fixed axis order (not the file's): cell ids must follow from the content alone.
+    return {axis: _check_axis_values(source, f"{key}.{axis}", axis, given[axis]) for axis in AXES if axis in given}
+
+
+def _check_pass(source, raw, mode):
+    crit = _mapping(source, "pass", raw.get("pass") or {})
+    if mode == "bisect":
+        try:
+            from .. import bisect
+        except ImportError:
+            return crit
+        try:
+            bisect.PassCriterion.from_dict(crit)
+        except (ValueError, TypeError) as err:
+            _fail(source, "pass", str(err))
+    return crit
+
+
+def _check_bisect(source, raw):
+    b = _mapping(source, "bisect", raw.get("bisect") or {}, ["kappa_lo", "kappa_hi", "iterations"])
+    out = {}
+    for k, v in b.items():
+        out[k] = _number(source, f"bisect.{k}", v, lo=0,
+                         strict=k != "kappa_lo", integer=k == "iterations")
+    if "kappa_lo" in out and "kappa_hi" in out and not out["kappa_lo"] < out["kappa_hi"]:
+        _fail(source, "bisect.kappa_hi", f"expected a number > bisect.kappa_lo = {out['kappa_lo']}, "
+                                         f"got {out['kappa_hi']!r}")
+    return out
+
+
+TOP = ("name", "description", "seed", "draws", "chunk", "mode", "sim", "limits", "criteria", "pass", "bisect",
+       "grid", "zip", "output", "report")
+
+
+def check(raw: dict, source: str = "<sweep>") -> dict:
+    """The normalized sweep of a raw mapping (see the module docstring)."""
+    _mapping(source, "", raw, list(TOP))
+    if "name" not in raw:
+        _fail(source, "name", "missing; every sweep needs a name ([A-Za-z0-9_-]+)")
+    name = raw["name"]
+    if not isinstance(name, str) or not NAME_RE.match(name):
+        _fail(source, "name", f"expected a name of letters, digits, '_' or '-', got {name!r}")
+    desc = raw.get("description", "")
+    if not isinstance(desc, str):
+        _fail(source, "description", f"expected a string, got {_kind(desc)}")
+    mode = _choice(source, "mode", raw.get("mode", "simulate"), MODES)
+    sim_d, lim_d, crit_d = _defaults()
+    out = dict(name=name, description=desc, mode=mode,
+               seed=_number(source, "seed", raw.get("seed", 0), lo=0, integer=True),
+               draws=_number(source, "draws", raw.get("draws", 1), lo=0, strict=True, integer=True),
+               chunk=_number(source, "chunk", raw.get("chunk", 256), lo=0, strict=True, integer=True))
+    out["sim"] = _check_sim(source, raw, sim_d)
+    out["limits"] = _section(source, raw, "limits", lim_d,
+                             lambda p, k, v: _number(source, p, v, lo=0, strict=True, null=True))
+    out["criteria"] = _section(source, raw, "criteria", crit_d,
+                               lambda p, k, v: _number(source, p, v, lo=0, strict=True))
+    if mode == "bisect":
+        out["pass"] = _check_pass(source, raw, mode)
+        out["bisect"] = _check_bisect(source, raw)
+    else:
+        for key in ("pass", "bisect"):
+            if key in raw:
+                _fail(source, key, "only used with mode: bisect (this sweep has mode: simulate)")
+    if "grid" not in raw:
+        _fail(source, "grid", "missing; a sweep needs a grid with at least 'config'")
+    out["grid"] = _check_axes(source, raw, "grid")
+    out["zip"] = _check_axes(source, raw, "zip")
+    _check_zip(source, out)
+    output = raw.get("output", f"results/{name}")
+    if not isinstance(output, str) or not output.strip():
+        _fail(source, "output", f"expected a folder path, got {_kind(output)} {output!r}")
+    out["output"] = output
+    rep = _mapping(source, "report", raw.get("report") or {}, ["table"])
+    out["report"] = {"table": _choice(source, "report.table", rep.get("table", "uif" if mode == "bisect"
+                                                                       else "metrics"), TABLES)}
+    return out
+
+
+def _check_zip(source, sweep):
+    grid, zipped = sweep["grid"], sweep["zip"]
+    for axis in zipped:
+        if axis in grid:
+            _fail(source, f"zip.{axis}", "also in grid; an axis is either crossed (grid) or zipped (zip)")
+    lengths = {axis: len(v) for axis, v in zipped.items()}
+    if len(set(lengths.values())) > 1:
+        _fail(source, "zip", f"zipped lists must have equal lengths, got {lengths}")
+    if "config" not in grid and "config" not in zipped:
+        _fail(source, "grid.config", "missing; list at least one configuration (e.g. [hedral])")
+    if sweep["mode"] == "bisect" and ("kappa" in grid or "kappa" in zipped):
+        _fail(source, "grid.kappa" if "kappa" in grid else "zip.kappa",
+              "not used with mode: bisect (the search finds kappa); set bisect.kappa_lo/kappa_hi instead")
