@@ -1,0 +1,179 @@
+"""Issue 4: reproducible draws, perturbation kinds, disturbance process, failure as data, no recompilation."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from omnijax import engine, perturbations, rollout, runner
+from omnijax.params import default_params
+
+F64 = jnp.float64
+ALL = list(perturbations.NAMES)
+
+
+def short(record=False, duration=0.4):
+    return rollout.make_sim("hedral", "smc", duration=duration, dt=1e-3, eval_start=0.1, record=record)
+
+
+def frame(res):
+    return {k: np.asarray(v) for k, v in res.items()}
+
+
+SAMPLED = ("m_plant", "bldc_gain_1", "servo_gain_3", "xi_const_x", "xi_rand_mean_y", "tau_servo", "e_plant")
+
+
+@pytest.mark.parametrize("dtype,rtol", [(jnp.float32, 1e-5), (F64, 1e-11)])
+def test_same_rows_across_chunk_sizes(dtype, rtol):
+    """The sampled perturbations are bit-identical; the metrics agree to ``rtol``: XLA compiles a
+    different loop for each batch shape (vector body vs scalar tail), and float32 sin/tanh and
+    fused multiply-adds may round differently in the last bit (observed: 1e-6 relative)."""
+    sim = short()
+    cell = runner.make_cell(sim, "m3", perturbations_spec=ALL, dtype=dtype)
+    draws = np.arange(5, 25)
+    runs = [frame(runner.run_draws(sim, cell, 7, draws, chunk=c)) for c in (1, 7, 1024)]
+    for r in runs[1:]:
+        np.testing.assert_array_equal(r["status"], runs[0]["status"])
+        for k in SAMPLED:
+            np.testing.assert_array_equal(r[k], runs[0][k], err_msg=k)
+        for k in runs[0]:
+            np.testing.assert_allclose(r[k], runs[0][k], rtol=rtol, atol=rtol * 1e-2, err_msg=k)
+
+
+def test_same_rows_on_one_and_two_devices():
+    """Tolerance: the two programs are compiled separately and may fuse differently; float32
+    rows agree to 1e-5 relative (observed: identical)."""
+    assert len(jax.local_devices()) >= 2
+    sim = short()
+    cell = runner.make_cell(sim, "m3", perturbations_spec=ALL)
+    draws = np.arange(12)
+    one = runner.run_draws(sim, cell, 3, draws, chunk=4, devices=jax.local_devices()[:1])
+    two = runner.run_draws(sim, cell, 3, draws, chunk=4, devices=jax.local_devices()[:2])
+    for k in one:
+        np.testing.assert_allclose(two[k], one[k], rtol=1e-5, atol=1e-7, err_msg=k)
+
+
+def test_seed_changes_random_draws_only():
+    sim = short()
+    cell = runner.make_cell(sim, "m3", perturbations_spec=["mass", "bldc_error"])
+    a = runner.run_draws(sim, cell, 1, np.arange(4), chunk=4)
+    b = runner.run_draws(sim, cell, 2, np.arange(4), chunk=4)
+    assert np.all(a["m_plant"] == b["m_plant"])  # fixed magnitude
+    assert not np.allclose(a["bldc_gain_1"], b["bldc_gain_1"])
+
+
+# For each kind alone: the Draw fields it may change (everything else must equal the nominal draw).
+EXPECT = {
+    "random_disturbance": {"xi"},
+    "constant_disturbance": {"a_const"},
+    "servo_error": {"act.gain"},
+    "bldc_error": {"act.gain"},
+    "servo_delay": {"act.tau"},
+    "bldc_delay": {"act.tau"},
+    "mass": {"plant.m"},
+    "prop_coeffs": {"plant.k_f", "plant.k_m"},
+    "inertia": {"plant.J"},
+    "gyroscopic": {"plant.J_r"},
+    "unmodeled_eccentricity": {"nominal.e"},
+    "eccentricity_error": {"plant.e"},
+}
+
+
+def flat_draw(d):
+    out = {}
+    for name, part in (("plant", d.plant), ("nominal", d.nominal), ("act", d.act)):
+        out.update({f"{name}.{k}": np.asarray(v) for k, v in part._asdict().items()})
+    out["a_const"], out["xi"] = np.asarray(d.a_const), np.asarray(d.xi)
+    return out
+
+
+@pytest.mark.parametrize("kind", ALL)
+def test_each_kind_changes_what_it_should(kind):
+    nominal = default_params(F64)
+    lim = rollout.default_limits(rollout.make_sim("hedral", "smc", 1.0).cfg, dtype=F64)
+    key = perturbations.draw_key(0, 3)
+    ps0 = perturbations.build([], F64)
+    ps1 = perturbations.build([kind], F64)
+    base = flat_draw(perturbations.sample(ps0, nominal, lim, key, 8, 1e-3, 50)[0])
+    pert = flat_draw(perturbations.sample(ps1, nominal, lim, key, 8, 1e-3, 50)[0])
+    changed = {k for k in base if not np.array_equal(base[k], pert[k])}
+    assert changed == EXPECT[kind]
+    # the controller never sees the plant's mass, inertia, k_f, J_r
+    assert np.array_equal(pert["nominal.m"], base["nominal.m"])
+    assert np.array_equal(pert["nominal.J"], base["nominal.J"])
+
+
+def test_paper_magnitudes():
+    nominal = default_params(F64)
+    lim = rollout.default_limits(rollout.make_sim("hedral", "smc", 1.0).cfg, dtype=F64)
+    d, vals = perturbations.sample(perturbations.build(ALL, F64), nominal, lim, perturbations.draw_key(0, 0), 8,
+                                   1e-3, 50)
+    assert float(d.plant.m) == pytest.approx(1.05)
+    assert float(d.plant.k_f) == pytest.approx(6e-6 * 0.9)
+    np.testing.assert_allclose(d.plant.J, np.array([10e-3, 10e-3, 17e-3]) * 1.2)
+    assert float(d.plant.e) == pytest.approx(0.05 * 1.2) and float(d.nominal.e) == 0.0
+    eps_b = np.abs(np.asarray(d.act.gain[:4]) - 1)
+    eps_s = np.abs(np.asarray(d.act.gain[4:]) - 1)
+    assert np.all((eps_b >= 0.04) & (eps_b <= 0.10)) and np.all((eps_s >= 0.01) & (eps_s <= 0.05))
+    assert float(d.act.tau[0]) == pytest.approx(100e-6)
+
+
+def test_random_disturbance_range_mean_and_rate():
+    sim = rollout.make_sim("hedral", "smc", duration=20.0, dt=1e-3, disturbance_rate_hz=100.0)
+    assert sim.dist_every == 10 and sim.n_dist == 2000
+    nominal = default_params(F64)
+    ps = perturbations.build(["random_disturbance"], F64)
+    d, _ = perturbations.sample(ps, nominal, rollout.default_limits(sim.cfg, dtype=F64), perturbations.draw_key(0, 1),
+                                8, sim.dt, sim.n_dist)
+    xi = np.asarray(d.xi)
+    assert xi.min() >= 0.0353 and xi.max() <= 0.0707
+    assert abs(xi.mean() - (0.0353 + 0.0707) / 2) < 1e-3  # uniform: mean of 4000 values, std 7e-5 * ...
+    resultant = np.hypot(xi[:, 0], xi[:, 1])
+    assert resultant.min() >= 0.05 - 1e-4 and resultant.max() <= 0.10 + 1e-4
+    # a_d is held for 10 plant steps (100 Hz) and is redrawn at each 10th step
+    a = np.stack([np.asarray(rollout.disturbance(sim, d, j)) for j in range(40)])
+    assert np.all(a[:, 2:] == 0)
+    for blk in range(4):
+        assert np.all(a[blk * 10:(blk + 1) * 10] == a[blk * 10])
+    assert len({tuple(r) for r in a[::10]}) == 4
+    np.testing.assert_allclose(a[0, :2], xi[0] * 9.81)
+
+
+def test_diverged_draw_is_flagged_and_others_untouched():
+    sim = short(duration=1.0)
+    cell = runner.make_cell(sim, "m3", perturbations_spec=["bldc_error"])
+    draws = np.arange(6)
+    good = runner.run_draws(sim, cell, 0, draws, kappa=1.0, chunk=6)
+    kap = np.ones(6)
+    kap[2] = -200.0  # a destabilising gain for draw 2 only
+    bad = runner.run_draws(sim, cell, 0, draws, kappa=kap, chunk=6)
+    assert bad["status"][2] != 0 and np.isfinite(bad["fail_time"][2])
+    assert np.all(np.isfinite(bad["rms_pos"]))
+    for k in good:
+        if k != "kappa":
+            np.testing.assert_array_equal(np.delete(bad[k], 2), np.delete(good[k], 2), err_msg=k)
+
+
+def test_no_recompilation_across_chunks_and_cells():
+    sim = short()
+    cell = runner.make_cell(sim, "m3", perturbations_spec=["mass"])
+    runner.run_draws(sim, cell, 0, np.arange(8), chunk=4)
+    before = runner.TRACES["count"]
+    runner.run_draws(sim, cell, 0, np.arange(8, 20), chunk=4)  # three more chunks, the last padded
+    other = runner.make_cell(sim, "m1", params={"m": 1.2}, perturbations_spec=ALL)  # other traced inputs
+    runner.run_draws(sim, other, 5, np.arange(4), chunk=4)
+    assert runner.TRACES["count"] == before
+
+
+def test_engine_rows_and_deterministic_cells():
+    cell = {"config": "hedral", "controller": "smc", "maneuver": "m3", "seed": 4,
+            "sim": {"duration": 0.3, "eval_start": 0.1}, "perturbations": ["mass"], "labels": {"config": "hedral"}}
+    df = engine.run_chunk(cell, np.arange(3))
+    assert list(df["draw"]) == [0, 1, 2] and set(df["seed"]) == {4}
+    assert df["m_plant"].nunique() == 1 and df["status_name"].iloc[0] == "ok"
+    cell["perturbations"] = ["bldc_error"]
+    df2 = engine.run_chunk(cell, np.arange(3))
+    assert df2["bldc_gain_1"].nunique() == 3
+    # the shortcut for deterministic cells gives the rows a full run gives
+    sim, inputs = engine.build({**cell, "perturbations": ["mass"]})
+    full = runner.run_draws(sim, inputs, 4, np.arange(3), chunk=3)
+    np.testing.assert_array_equal(df["rms_pos"].to_numpy(), full["rms_pos"])
