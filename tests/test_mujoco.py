@@ -119,14 +119,15 @@ def test_open_loop_integration_matches(name, params):
 
 @pytest.mark.parametrize("name", FULL)
 def test_closed_loop_maneuver3_short(name):
-    """The SMC (k = 0) on both plants for 3 s of maneuver 3: within 1 cm and 0.5 deg
-    (and, against omnijax's plant with the same integrator, to ~1e-9)."""
+    """The SMC (k = 0) on both plants for 3 s of maneuver 3 (omnijax side: ``simulate``):
+    within 1 cm and 0.5 deg, and in fact to ~1e-9 (same sampling, same RK4 step)."""
     from omnijax.verify import compare
 
     c = compare.compare(name, duration=3.0, omnijax_side="auto")
-    assert c.max_pos_m < 0.01 and c.max_att_deg < 0.5, (c.max_pos_m, c.max_att_deg, c.omnijax_source)
-    oj = compare.run_omnijax_rollout(name, duration=3.0)
-    np.testing.assert_allclose(c.mujoco.x, oj.x, atol=1e-7)
+    info = (c.max_pos_m, c.max_att_deg, c.omnijax_source)
+    assert len(c.mujoco.t) >= 2999, len(c.mujoco.t)
+    assert c.max_pos_m < 0.01 and c.max_att_deg < 0.5, info
+    assert c.max_pos_m < 1e-7 and c.max_att_deg < 1e-6 and c.max_input_rel < 1e-7, info
 
 
 def test_cli_writes_figure(tmp_path, capsys):

@@ -60,13 +60,15 @@ def _controller(cfg, params):
     return make_controller("smc", cfg, params, gains=None, robust=False)
 
 
-def run_mujoco(cfg_name, params=None, duration=30.0, dt=1e-3, **model_kw) -> Run:
-    """The SMC (k = 0) flying maneuver 3 on the MuJoCo model."""
+def run_mujoco(cfg_name, params=None, duration=30.0, dt=1e-3, plant_params=None, **model_kw) -> Run:
+    """The SMC (k = 0) flying maneuver 3 on the MuJoCo model. ``plant_params`` (default:
+    ``params``) builds the MuJoCo model, so a deliberate model mismatch can be injected."""
     params = default_params(jnp.float64) if params is None else params
+    plant_params = params if plant_params is None else plant_params
     cfg = configs.get_config(cfg_name)
     ref_fn = _ref_fn()
     ctrl = _controller(cfg, params)
-    plant = mujoco_model.MujocoPlant.create(cfg.name, params, timestep=dt, **model_kw)
+    plant = mujoco_model.MujocoPlant.create(cfg.name, plant_params, timestep=dt, **model_kw)
 
     @jax.jit
     def policy(cstate, x, t):
