@@ -6,7 +6,6 @@ they give the same rows. Dask is imported only by ``DaskExecutor``.
 """
 from __future__ import annotations
 
-import importlib.util
 import os
 import sys
 import uuid
@@ -35,29 +34,16 @@ def host_device_flags() -> None:
         os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={os.cpu_count() or 1}".strip()
 
 
-def _run_chunk(cell: dict, draws: np.ndarray, devices=None):
-    from .. import engine
-
-    if cell.get("mode", "simulate") == "simulate" and importlib.util.find_spec("omnijax.bisect") is None:
-        # engine.run_chunk imports omnijax.bisect for either mode; until that module exists,
-        # this is run_chunk's own simulate path.
-        from .. import runner
-
-        sim, inputs = engine.build(cell)
-        res = runner.run_draws(sim, inputs, int(cell.get("seed", 0)), draws, kappa=float(cell.get("kappa", 1.0)),
-                               chunk=len(draws), devices=devices)
-        return engine.rows(cell, res)
-    return engine.run_chunk(cell, draws, devices=devices, chunk=len(draws))
-
-
 def run_part(cell: dict, start: int, stop: int, batch: int, devices=None):
     """Rows of draws [start, stop) of ``cell``. The draws are padded to ``batch`` (repeating
     the last), so every part of a sweep has one shape and one compilation."""
     host_device_flags()
+    from .. import engine
+
     draws = np.arange(start, stop, dtype=np.int64)
     n = len(draws)
     padded = np.concatenate([draws, np.repeat(draws[-1:], max(batch - n, 0))])
-    return _run_chunk(cell, padded, devices).iloc[:n].reset_index(drop=True)
+    return engine.run_chunk(cell, padded, devices=devices, chunk=len(padded)).iloc[:n].reset_index(drop=True)
 
 
 class LocalExecutor:

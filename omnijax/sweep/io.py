@@ -133,7 +133,7 @@ def harmonize(folder: Path) -> int:
         if set(schema.names) == set(unified.names):
             continue
         table = pq.read_table(f)
-        cols = [table[name] if name in schema.names else pa.nulls(len(table), field.type)
+        cols = [table[name].cast(field.type) if name in schema.names else pa.nulls(len(table), field.type)
                 for name, field in zip(unified.names, unified)]
         meta = {k: v for k, v in (schema.metadata or {}).items() if k != b"pandas"}
         out = pa.Table.from_arrays(cols, schema=unified.with_metadata(meta))

@@ -202,30 +202,32 @@ def _check_axes(source, raw, key):
     return {axis: _check_axis_values(source, f"{key}.{axis}", axis, given[axis]) for axis in AXES if axis in given}
 
 
-def _check_pass(source, raw, mode):
+def _check_pass(source, raw):
+    """The pass criterion of bisect mode, with omnijax.bisect's defaults filled."""
+    from .. import bisect
+
     crit = _mapping(source, "pass", raw.get("pass") or {})
-    if mode == "bisect":
-        try:
-            from .. import bisect
-        except ImportError:
-            return crit
-        try:
-            bisect.PassCriterion.from_dict(crit)
-        except (ValueError, TypeError) as err:
-            _fail(source, "pass", str(err))
-    return crit
+    try:
+        return bisect.PassCriterion.from_dict(crit).as_dict()
+    except (ValueError, TypeError) as err:
+        _fail(source, "" if str(err).startswith("pass") else "pass", str(err))
+
+
+BISECT = dict(kappa_lo=(0, True, False), kappa_hi=(0, True, False), iterations=(1, False, True),
+              scan_points=(2, False, True))  # key: (lower bound, strict, integer)
 
 
 def _check_bisect(source, raw):
-    b = _mapping(source, "bisect", raw.get("bisect") or {}, ["kappa_lo", "kappa_hi", "iterations"])
-    out = {}
-    for k, v in b.items():
-        out[k] = _number(source, f"bisect.{k}", v, lo=0,
-                         strict=k != "kappa_lo", integer=k == "iterations")
+    b = _mapping(source, "bisect", raw.get("bisect") or {}, list(BISECT))
+    out = {k: _number(source, f"bisect.{k}", v, lo=BISECT[k][0], strict=BISECT[k][1], integer=BISECT[k][2])
+           for k, v in b.items()}
     if "kappa_lo" in out and "kappa_hi" in out and not out["kappa_lo"] < out["kappa_hi"]:
         _fail(source, "bisect.kappa_hi", f"expected a number > bisect.kappa_lo = {out['kappa_lo']}, "
                                          f"got {out['kappa_hi']!r}")
-    return out
+    from .. import bisect
+
+    defaults = {k: p.default for k, p in inspect.signature(bisect.search).parameters.items() if k in BISECT}
+    return {**defaults, **out}
 
 
 TOP = ("name", "description", "seed", "draws", "chunk", "mode", "sim", "limits", "criteria", "pass", "bisect",
@@ -255,7 +257,7 @@ def check(raw: dict, source: str = "<sweep>") -> dict:
     out["criteria"] = _section(source, raw, "criteria", crit_d,
                                lambda p, k, v: _number(source, p, v, lo=0, strict=True))
     if mode == "bisect":
-        out["pass"] = _check_pass(source, raw, mode)
+        out["pass"] = _check_pass(source, raw)
         out["bisect"] = _check_bisect(source, raw)
     else:
         for key in ("pass", "bisect"):

@@ -1,0 +1,21 @@
+# A quick robustness check: two airframes, SMC, maneuver 3, nominal against uncertain plant.
+# Runs in well under a minute on a laptop CPU (two compilations, one per configuration).
+name: quick
+description: >
+  Hedral and Tilt-Hedral with SMC on maneuver 3 for 10 s, nominal and with mass, inertia
+  and BLDC speed errors (64 draws each).
+seed: 0
+draws: 64
+chunk: 32
+sim:
+  duration: 10.0
+  dt: 2.0e-3
+  control_dt: 2.0e-3
+  eval_start: 2.0
+grid:
+  config: [hedral, tilt_hedral]
+  controller: [smc]
+  maneuver: [m3]
+  perturbations:
+    - []
+    - [mass, inertia, bldc_error]

@@ -1,0 +1,52 @@
+"""Scale-out: the parts of a sweep sent to a Dask cluster (LocalCluster on loopback) give the
+same rows as the local executor; the CLI's --scheduler reaches the same code."""
+import textwrap
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from omnijax import cli, sweep
+from omnijax.sweep.schema import SweepError
+
+distributed = pytest.importorskip("distributed")
+
+TINY = """\
+name: tiny-dask
+draws: 5
+chunk: 2
+sim: {duration: 0.5, dt: 2.0e-3, eval_start: 0.0}
+grid:
+  config: [hedral]
+  perturbations: [[], [{kind: mass, magnitude: {uniform: [-0.1, 0.1]}}]]
+"""
+
+
+def rows(folder):
+    return pd.read_parquet(Path(folder) / "parts").sort_values(["cell_id", "draw"]).reset_index(drop=True)
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, protocol="tcp", host="127.0.0.1",
+                                  dashboard_address=None) as c:
+        yield c
+
+
+def test_dask_rows_equal_local_rows(tmp_path, cluster, capsys):
+    src = tmp_path / "tiny.yaml"
+    src.write_text(textwrap.dedent(TINY))
+    sw = sweep.load(src)
+    local = sweep.run(sw, str(src), out=tmp_path / "local", progress=False)
+    assert cli.main(["sweep", str(src), "--out", str(tmp_path / "dask"), "--scheduler", cluster.scheduler_address,
+                     "--quiet"]) == 0
+    assert capsys.readouterr().err.strip().startswith("results: ")
+    pd.testing.assert_frame_equal(rows(tmp_path / "dask"), rows(local))
+    assert sorted(p.name for p in (tmp_path / "dask" / "parts").iterdir()) == sorted(
+        p.name for p in (local / "parts").iterdir())
+    assert (tmp_path / "dask" / "report.md").exists()
+
+
+def test_unreachable_scheduler_is_one_clear_error():
+    with pytest.raises(SweepError, match="cannot reach the Dask scheduler at 'tcp://127.0.0.1:9'"):
+        sweep.DaskExecutor("tcp://127.0.0.1:9", timeout=1)
