@@ -3,7 +3,7 @@
 name: quick
 description: >
   Hedral and Tilt-Hedral with SMC on maneuver 3 for 10 s, nominal and with mass, inertia
-  and BLDC speed errors (64 draws each).
+  and BLDC speed errors (64 draws each), at the nominal robust gain and at 10 times it.
 seed: 0
 draws: 64
 chunk: 32
@@ -16,6 +16,7 @@ grid:
   config: [hedral, tilt_hedral]
   controller: [smc]
   maneuver: [m3]
+  kappa: [1.0, 10.0]        # scale of the SMC's robust gain k
   perturbations:
     - []
     - [mass, inertia, bldc_error]

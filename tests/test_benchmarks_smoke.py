@@ -2,6 +2,7 @@
 import importlib.util
 import json
 import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -57,3 +58,66 @@ def test_crazyflow_bench_tiny(tmp_path):
     (rec,) = json.loads(out.read_text())
     assert rec["batch"] == 2 and rec["finite"] and rec["steps_per_s"] > 0
     assert {"compile_s", "devices", "note", "crazyflow_version"} <= rec.keys()
+
+
+def _load(name):
+    spec = importlib.util.spec_from_file_location(name, BENCH / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_core_bench_tiny(tmp_path):
+    """core.py end to end at batch 2, a few steps: timing records, cost analysis, peak."""
+    out = tmp_path / "core.json"
+    subprocess.run([sys.executable, str(BENCH / "core.py"), "--batches", "2", "--uncertainties", "none,all",
+                    "--duration", "0.005", "--min-time", "0", "--repeats", "1", "--cost-batch", "2",
+                    "--peak-n", "128", "--json", str(out)], check=True, cwd=tmp_path, timeout=600,
+                   capture_output=True)
+    recs = json.loads(out.read_text())
+    runs = [r for r in recs if "draw_steps_per_s" in r]
+    assert [(r["batch"], r["uncertainties"]) for r in runs] == [(2, "none"), (2, "all")]
+    for r in runs:
+        assert r["n_steps"] == 5 and r["draw_steps_per_s"] > 0 and r["compile_s"] > 0
+        assert r["devices"] and r["n_devices"] in (1, 2) and r["n_ok"] == 2
+    costs = [r for r in recs if "flops_per_draw_step" in r]
+    assert [r["uncertainties"] for r in costs] == ["none", "all"]
+    for c in costs:
+        # one step: 4 RK4 stages with trig, the SMC, the inverse map: hundreds of flops at least
+        assert 500 < c["flops_per_draw_step"] < 1e5 and 10 < c["transcendentals_per_draw_step"] < 1e4
+        assert c["matmul_peak_flops"] > 0
+
+
+def test_core_targets_lines():
+    core = _load("core")
+    assert core.rate_prior(1) < core.rate_prior(4096)
+    lines = core.targets(None)
+    assert lines == []
+
+
+def test_core_targets_from_records(tmp_path):
+    core = _load("core")
+    base = dict(batch=4096, compile_s=5.0, n_devices=2)
+    (tmp_path / "c.json").write_text(json.dumps([
+        dict(base, uncertainties="none", draw_steps_per_s=3e6, draw_steps_per_s_best=3.1e6),
+        dict(base, uncertainties="all", draw_steps_per_s=1e6, draw_steps_per_s_best=1.2e6)]))
+    (tmp_path / "cf.json").write_text(json.dumps([dict(batch=4096, steps_per_s=1.5e6)]))
+    (tmp_path / "r.json").write_text(json.dumps(dict(numpy_steps_per_s=1e4, agreement=dict(
+        max_abs_dx=1e-15, steps=10, tol=1e-12, ok=True))))
+    text = "\n".join(core.targets(tmp_path / "c.json", tmp_path / "cf.json", tmp_path / "r.json"))
+    assert "@4096, none (best)" in text and "PASS" in text and "FAIL" in text  # all: 1.2e6 < 1.5e6
+    assert "per core" in text and "agreement" in text
+
+
+def test_compare_reference_tiny(tmp_path):
+    """50 steps of omnijax (float64) against the NumPy reference: round-off agreement."""
+    out = tmp_path / "ref.json"
+    subprocess.run([sys.executable, str(BENCH / "compare_reference.py"), "--duration", "0.05", "--no-timing",
+                    "--json", str(out)], check=True, cwd=tmp_path, timeout=600, capture_output=True)
+    ag = json.loads(out.read_text())["agreement"]
+    assert ag["ok"] and ag["steps"] == 50 and ag["max_abs_dx"] < 1e-12 and ag["omnijax_status"] == 0
+    assert ag["applied_equals_command"] and ag["max_abs_dt"] == 0.0
+
+
+def test_run_all_script_parses():
+    subprocess.run(["bash", "-n", str(BENCH / "run_all.sh")], check=True)

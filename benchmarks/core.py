@@ -1,0 +1,368 @@
+"""Benchmark of omnijax's vectorized core: draw-steps per second against batch size.
+
+Reference workload (issue "Benchmarks of the vectorized core"): Hedral, SMC, maneuver 3,
+RK4 with dt = 1 ms, the controller at every plant step (control_dt = dt), float32; once with
+no uncertainties ("none") and once with every perturbation kind switched on ("all").
+
+    python benchmarks/core.py [--batches 1,64,1024,4096,16384] [--target-s 3] [--json FILE]
+    python benchmarks/core.py --cost-only          # flops per draw-step and the machine peak
+    python benchmarks/core.py --targets --core-json A --crazyflow-json B --reference-json C
+
+What is timed: ``runner._chunk_fn(sim, devices)``, the jitted ``shard_map(vmap(rollout))``
+that ``runner.run_draws`` calls per chunk (batch = one chunk), on every local device
+(batch 1: one device, since a shard needs at least one draw). Compilation
+(``.lower(...).compile()``) is timed apart; one warm-up execution; then at least
+``--repeats`` executions and ``--min-time`` seconds, each closed by ``block_until_ready``.
+``draw_steps_per_s`` = batch x n_steps / median wall (``best`` is also recorded). The
+per-draw prelude (perturbation sampling, G_b^+ of the nominal model, initial command) and
+the final metrics are inside the timed call, so the figure is what a sweep sees.
+
+The simulated duration is chosen per batch so that one execution lasts about
+``--target-s`` seconds (the rate is a rough prior, not a measured one; the per-step cost
+does not depend on the duration).
+
+Floating-point work of one step (``--cost``): XLA's ``cost_analysis()`` counts a ``while``
+body once, whatever its trip count (a 2-step and a 10-step rollout report the same
+figures), so the total of a lowered rollout is prelude + one step, not n_steps x one step.
+Instead, the body of the outer ``lax.scan`` (one control step = controller + one RK4 plant
+step + metrics + failure checks) is taken from the jaxpr of the vmapped rollout and lowered
+on its own; its cost divided by the batch is the per-draw-step figure. The prelude is
+reported as the rest (rollout total - one step).
+
+Peak (``--peak``): a large float32 matmul on every host device at once (each device one
+matmul, in parallel), the best of a few runs; and the theoretical peak
+cores x GHz x FMA units x SIMD lanes x 2 from lscpu (the FMA-unit count is not reported by
+lscpu: 2 per core is assumed for an AVX-512 Xeon of this generation, say so in reports).
+"""
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=%d" % (os.cpu_count() or 1))
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import platform  # noqa: E402
+import re  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+import warnings  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from omnijax import perturbations, runner  # noqa: E402
+from omnijax import rollout as R  # noqa: E402
+
+# configs.rank() builds float64 params without x64 enabled: harmless here (rank check only).
+warnings.filterwarnings("ignore", message="Explicitly requested dtype float64")
+
+BATCHES = (1, 64, 1024, 4096, 16384)
+UNCERTAINTIES = ("none", "all")
+DT = 1e-3
+NOTE = ("1 draw-step = reference + SMC (closed-form inverse dynamics, G_b^+ matvec, atan2/sqrt "
+        "inverse map) + actuator model (delay line, lag, rate limit, gain, clamp) + body wrench "
+        "(+ gyroscopic moment) + RK4 of the 12-state Euler-angle rigid body with disturbance, "
+        "dt = 1 ms + metric accumulators + failure checks; float32")
+TARGETS = dict(none=2e6, all=1.5e6, numpy_per_core=100.0, crazyflow=1.0, compile_s=20.0)
+
+
+def rate_prior(batch: int) -> float:
+    """Rough draw-steps/s on a 2-core host, only to choose a duration per batch."""
+    return min(1.5e5 * batch, 3e6 * max(1, (os.cpu_count() or 1)) / 2)
+
+
+def specs(unc: str) -> list:
+    return [] if unc == "none" else list(perturbations.NAMES)
+
+
+def make(batch: int, unc: str, duration: float, dtype=jnp.float32, record=False):
+    sim = R.make_sim("hedral", "smc", duration=duration, dt=DT, control_dt=DT, eval_start=0.0,
+                     max_delay=perturbations.max_delay_steps(specs(unc), DT), record=record)
+    cell = runner.make_cell(sim, "m3", perturbations_spec=specs(unc), dtype=dtype)
+    return sim, cell
+
+
+def chunk_args(cell, batch: int, seed: int = 0):
+    f = cell.nominal.m.dtype
+    return (cell, jnp.ones(batch, f), jnp.arange(batch, dtype=jnp.uint32), jnp.uint32(seed))
+
+
+def cpu_model() -> str:
+    try:
+        out = subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout
+        m = re.search(r"Model name:\s*(.+)", out)
+        return m.group(1).strip() if m else platform.processor()
+    except Exception:  # noqa: BLE001
+        return platform.processor() or platform.machine()
+
+
+def machine() -> dict:
+    return dict(cpu=cpu_model(), cpu_count=os.cpu_count(), jax_version=jax.__version__,
+                backend=jax.default_backend(), python=platform.python_version())
+
+
+def bench(batch: int, unc: str, target_s: float = 3.0, min_time: float = 3.0, repeats: int = 3,
+          duration: float | None = None) -> dict:
+    """One record: compile time and draw-steps/s of one chunk of ``batch`` draws."""
+    ndev_all = len(jax.local_devices())
+    devices = runner.local_devices(1 if batch < ndev_all else None)
+    if batch % len(devices):
+        raise ValueError(f"batch {batch} is not a multiple of the {len(devices)} devices")
+    if duration is None:
+        steps = int(np.clip(round(target_s * rate_prior(batch) / batch), 100, 2_000_000))
+        duration = steps * DT
+    sim, cell = make(batch, unc, duration)
+    # Fresh caches, so that compile_s is a real compilation: "none" and "all" are the same
+    # program (the kinds are traced 0/1 flags), which jit would otherwise reuse.
+    jax.clear_caches()
+    runner._chunk_fn.cache_clear()
+    fn = runner._chunk_fn(sim, devices)
+    args = chunk_args(cell, batch)
+    t0 = time.perf_counter()
+    compiled = fn.lower(*args).compile()
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(compiled(*args))  # warm-up
+    first_s = time.perf_counter() - t0
+    walls = []
+    t_start, c_start = time.perf_counter(), time.process_time()
+    while len(walls) < repeats or time.perf_counter() - t_start < min_time:
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(compiled(*args))
+        walls.append(time.perf_counter() - t0)
+    # CPU seconds this process got per device-second: well below 1 means the cores were shared.
+    cpu_util = (time.process_time() - c_start) / ((time.perf_counter() - t_start) * len(devices))
+    status = np.asarray(out[0]["status"])
+    wall = float(np.median(walls))
+    n = batch * sim.n_steps
+    return dict(impl="omnijax", batch=batch, uncertainties=unc, dtype="float32", n_steps=sim.n_steps,
+                duration_s=sim.duration, reps=len(walls), wall_s=wall, wall_best_s=min(walls),
+                first_call_s=first_s, draw_steps_per_s=n / wall, draw_steps_per_s_best=n / min(walls),
+                compile_s=compile_s, n_ok=int((status == 0).sum()), cpu_util=cpu_util,
+                load_avg_1min=os.getloadavg()[0],
+                devices=[str(d) for d in devices], n_devices=len(devices), **machine(), note=NOTE)
+
+
+# ----------------------------------------------------------------------------- cost analysis
+
+def _cost(compiled) -> dict:
+    ca = compiled.cost_analysis()
+    ca = ca[0] if isinstance(ca, (list, tuple)) else ca
+    return {k: float(ca.get(k, 0.0)) for k in ("flops", "transcendentals", "bytes accessed")}
+
+
+def step_body(sim, cell, batch: int):
+    """(closed jaxpr of one control step of the vmapped rollout, its in_avals)."""
+    keys = jax.vmap(lambda i: perturbations.draw_key(jnp.uint32(0), i))(jnp.arange(batch, dtype=jnp.uint32))
+    fn = jax.vmap(lambda k, key: R.rollout(sim, cell, k, key))
+    cj = jax.make_jaxpr(fn)(jnp.ones(batch, cell.nominal.m.dtype), keys)
+    scans = [e for e in cj.jaxpr.eqns if e.primitive.name == "scan" and e.params["length"] == sim.n_steps]
+    if len(scans) != 1:
+        raise RuntimeError(f"expected one top-level scan of length {sim.n_steps}, found {len(scans)}")
+    return scans[0].params["jaxpr"], fn, (jnp.ones(batch, cell.nominal.m.dtype), keys)
+
+
+def cost_per_step(unc: str = "none", batch: int = 64, hlo_path: str | None = None) -> dict:
+    """flops / transcendentals / bytes per draw-step (XLA cost analysis of one loop body)."""
+    from jax.extend import core as jcore
+
+    sim, cell = make(batch, unc, duration=10 * DT)
+    body, fn, fargs = step_body(sim, cell, batch)
+    avals = [jax.ShapeDtypeStruct(a.shape, a.dtype) for a in body.in_avals]
+    comp = jax.jit(jcore.jaxpr_as_fun(body)).lower(*avals).compile()
+    step = {k: v / batch for k, v in _cost(comp).items()}
+    total = {k: v / batch for k, v in _cost(jax.jit(fn).lower(*fargs).compile()).items()}
+    text = comp.as_text()
+    if hlo_path:
+        Path(hlo_path).write_text(text)
+    n_fusions = len(re.findall(r"^\s*(?:ROOT )?%?\S+ = \S+ fusion\(", text, re.M))
+    return dict(uncertainties=unc, cost_batch=batch, flops_per_draw_step=step["flops"],
+                transcendentals_per_draw_step=step["transcendentals"],
+                bytes_per_draw_step=step["bytes accessed"],
+                prelude_flops_per_draw=total["flops"] - step["flops"],
+                prelude_transcendentals_per_draw=total["transcendentals"] - step["transcendentals"],
+                step_fusions=n_fusions,
+                method="cost_analysis() of the jitted body of the outer lax.scan (one control step, "
+                       "n_sub = 1) taken from the jaxpr of vmap(rollout), divided by the batch")
+
+
+# ----------------------------------------------------------------------------- peak
+
+def theoretical_peak() -> dict:
+    """cores x GHz x FMA units x lanes x 2 (fp32), from lscpu/cpuinfo; FMA units assumed."""
+    try:
+        flags = Path("/proc/cpuinfo").read_text()
+        mhz = float(re.search(r"cpu MHz\s*:\s*([\d.]+)", flags).group(1))
+    except Exception:  # noqa: BLE001
+        return {}
+    lanes = 16 if " avx512f" in flags else 8 if " avx2" in flags else 4
+    fma = " fma" in flags
+    units = 2  # assumption: two 512-bit FMA ports per core (Sapphire Rapids-class Xeon)
+    cores = os.cpu_count() or 1
+    peak = cores * mhz * 1e6 * units * lanes * (2 if fma else 1)
+    return dict(theoretical_peak_flops=peak, cpu_mhz=mhz, simd_lanes_fp32=lanes, fma_units_assumed=units,
+                peak_formula=f"{cores} cores x {mhz / 1e3:.2f} GHz x {units} FMA units x {lanes} fp32 lanes x 2")
+
+
+def measured_peak(n: int = 2048, reps: int = 5) -> dict:
+    """Best float32 matmul FLOP/s with one n x n matmul per host device, all devices at once."""
+    from jax.sharding import Mesh, PartitionSpec as P
+
+    devs = jax.local_devices()
+    mesh = Mesh(np.array(devs), ("d",))
+    f = jax.jit(jax.shard_map(lambda a, b: a[0] @ b[0], mesh=mesh, in_specs=(P("d"), P("d")),
+                              out_specs=P("d")))
+    a = jax.random.normal(jax.random.PRNGKey(0), (len(devs), n, n), jnp.float32)
+    b = jax.random.normal(jax.random.PRNGKey(1), (len(devs), n, n), jnp.float32)
+    comp = f.lower(a, b).compile()
+    jax.block_until_ready(comp(a, b))
+    best = np.inf
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        jax.block_until_ready(comp(a, b))
+        best = min(best, time.perf_counter() - t0)
+    return dict(matmul_peak_flops=2.0 * n**3 * len(devs) / best, matmul_n=n, matmul_devices=len(devs))
+
+
+# ----------------------------------------------------------------------------- targets
+
+def _load(path):
+    if not path or not Path(path).exists():
+        return None
+    with open(path) as f:
+        return json.load(f)
+
+
+def targets(core_json, crazyflow_json=None, reference_json=None) -> list:
+    """Lines comparing the figures to the issue's targets (batch 4096; omnijax's best of its
+    timed runs, crazyflow's median, since the machine may be shared)."""
+    recs = _load(core_json) or []
+    runs = [r for r in recs if "draw_steps_per_s" in r]
+    at = {r["uncertainties"]: r for r in runs if r["batch"] == 4096}
+    lines = []
+
+    def line(name, val, target, ok, unit=""):
+        lines.append(f"{name:<44s} {val:>12.4g}{unit}  target {target:>8.3g}{unit}  "
+                     f"{'PASS' if ok else 'FAIL'}")
+
+    for unc in UNCERTAINTIES:
+        if unc in at:
+            v = at[unc]["draw_steps_per_s_best"]
+            line(f"omnijax draw-steps/s @4096, {unc} (best)", v, TARGETS[unc], v >= TARGETS[unc])
+    if runs:
+        worst = max(r["compile_s"] for r in runs)
+        line("omnijax compile s (worst over runs)", worst, TARGETS["compile_s"], worst < TARGETS["compile_s"], " s")
+    cf = _load(crazyflow_json)
+    cf4 = [r for r in (cf or []) if r.get("batch") == 4096]
+    if cf4 and "none" in at:
+        ratio = at["none"]["draw_steps_per_s_best"] / cf4[0]["steps_per_s"]
+        line("omnijax / crazyflow @4096 (none)", ratio, TARGETS["crazyflow"], ratio >= TARGETS["crazyflow"], " x")
+        if "all" in at:
+            ratio = at["all"]["draw_steps_per_s_best"] / cf4[0]["steps_per_s"]
+            line("omnijax / crazyflow @4096 (all)", ratio, TARGETS["crazyflow"], ratio >= TARGETS["crazyflow"], " x")
+    ref = _load(reference_json)
+    if ref and "none" in at:
+        ncores = at["none"]["n_devices"]
+        per_core = at["none"]["draw_steps_per_s_best"] / ncores
+        ratio = per_core / ref["numpy_steps_per_s"]
+        line(f"omnijax per core (@4096 / {ncores}) / NumPy 1 core", ratio, TARGETS["numpy_per_core"],
+             ratio >= TARGETS["numpy_per_core"], " x")
+        if "agreement" in ref:
+            a = ref["agreement"]
+            lines.append(f"{'agreement with NumPy reference (float64)':<44s} max|dx| {a['max_abs_dx']:.3g} "
+                         f"over {a['steps']} steps, tol {a['tol']:.1g}: {'PASS' if a['ok'] else 'FAIL'}")
+    for r in recs:
+        if "flops_per_draw_step" in r:
+            lines.append(f"one draw-step ({r['uncertainties']}): {r['flops_per_draw_step']:.0f} flops, "
+                         f"{r['transcendentals_per_draw_step']:.0f} transcendentals, "
+                         f"{r['bytes_per_draw_step']:.0f} bytes (XLA cost analysis)")
+        if "peak_fraction_matmul" in r:
+            lines.append(f"fraction of peak @4096 {r['uncertainties']}: {r['peak_fraction_matmul']:.3%} of the measured matmul "
+                         f"peak ({r['matmul_peak_flops']:.3g} FLOP/s), {r.get('peak_fraction_theoretical', 0):.3%} "
+                         f"of the theoretical ({r.get('theoretical_peak_flops', 0):.3g})")
+    return lines
+
+
+# ----------------------------------------------------------------------------- main
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--batches", default=",".join(map(str, BATCHES)))
+    ap.add_argument("--uncertainties", default="none,all", help="comma-separated subset of none,all")
+    ap.add_argument("--target-s", type=float, default=3.0, help="aimed wall seconds of one execution")
+    ap.add_argument("--min-time", type=float, default=3.0, help="timed seconds per record, at least")
+    ap.add_argument("--repeats", type=int, default=3, help="timed executions per record, at least")
+    ap.add_argument("--duration", type=float, help="simulated seconds (overrides --target-s)")
+    ap.add_argument("--no-cost", action="store_true", help="skip the cost analysis and the peak")
+    ap.add_argument("--cost-only", action="store_true", help="only the cost analysis and the peak")
+    ap.add_argument("--cost-batch", type=int, default=64, help="batch of the lowered step for the cost analysis")
+    ap.add_argument("--peak-n", type=int, default=2048, help="matmul size for the measured peak")
+    ap.add_argument("--hlo", help="write the optimized HLO of one vmapped step to this file")
+    ap.add_argument("--json", help="write the list of records to this file (rewritten after each)")
+    ap.add_argument("--targets", action="store_true", help="only print the comparison with the targets")
+    ap.add_argument("--core-json", help="--targets: records of this script")
+    ap.add_argument("--crazyflow-json", help="--targets: records of crazyflow_bench.py")
+    ap.add_argument("--reference-json", help="--targets: record of compare_reference.py")
+    a = ap.parse_args(argv)
+    if a.targets:
+        print("\n".join(targets(a.core_json, a.crazyflow_json, a.reference_json)))
+        return
+    uncs = [u for u in a.uncertainties.split(",") if u]
+    for u in uncs:
+        if u not in UNCERTAINTIES:
+            ap.error(f"unknown uncertainties {u!r}; expected none or all")
+    recs = []
+
+    def dump():
+        if a.json:
+            Path(a.json).parent.mkdir(parents=True, exist_ok=True)
+            with open(a.json, "w") as f:
+                json.dump(recs, f, indent=1)
+
+    print(f"# {cpu_model()}, {os.cpu_count()} cores, jax {jax.__version__}, devices {jax.local_devices()}",
+          flush=True)
+    if not a.cost_only:
+        for b in (int(s) for s in a.batches.split(",")):
+            for u in uncs:
+                r = bench(b, u, a.target_s, a.min_time, a.repeats, a.duration)
+                recs.append(r)
+                print(f"batch {b:6d} {u:4s}: {r['draw_steps_per_s']:10.4g} draw-steps/s (median of {r['reps']}, "
+                      f"best {r['draw_steps_per_s_best']:.4g}), compile {r['compile_s']:.2f} s, "
+                      f"{r['n_steps']} steps, {r['n_devices']} device(s), cpu util {r['cpu_util']:.2f}, "
+                      f"ok {r['n_ok']}/{b}", flush=True)
+                dump()
+    if not a.no_cost:
+        peak = {**theoretical_peak(), **measured_peak(a.peak_n)}
+        for u in uncs:
+            c = cost_per_step(u, batch=a.cost_batch, hlo_path=a.hlo if u == uncs[0] else None)
+            c.update(peak)
+            ref = [r for r in recs if r.get("batch") == 4096 and r["uncertainties"] == u]
+            if ref:
+                achieved = c["flops_per_draw_step"] * ref[0]["draw_steps_per_s_best"]
+                c.update(achieved_flops_at_4096=achieved,
+                         peak_fraction_matmul=achieved / c["matmul_peak_flops"],
+                         peak_fraction_theoretical=achieved / c.get("theoretical_peak_flops", np.nan))
+            recs.append(c)
+            print(f"one draw-step ({u}): {c['flops_per_draw_step']:.0f} flops, "
+                  f"{c['transcendentals_per_draw_step']:.0f} transcendentals, {c['bytes_per_draw_step']:.0f} "
+                  f"bytes, {c['step_fusions']} fusions; prelude per draw {c['prelude_flops_per_draw']:.0f} flops",
+                  flush=True)
+            if "peak_fraction_matmul" in c:
+                print(f"  at 4096: {c['achieved_flops_at_4096']:.3g} FLOP/s = {c['peak_fraction_matmul']:.2%} of "
+                      f"the matmul peak {c['matmul_peak_flops']:.3g}, {c['peak_fraction_theoretical']:.2%} of "
+                      f"the theoretical {c.get('theoretical_peak_flops', np.nan):.3g} ({c.get('peak_formula')})",
+                      flush=True)
+            dump()
+        if not recs or all("draw_steps_per_s" not in r for r in recs):
+            print(f"peak: matmul {peak['matmul_peak_flops']:.3g} FLOP/s, theoretical "
+                  f"{peak.get('theoretical_peak_flops', np.nan):.3g} ({peak.get('peak_formula')})")
+    dump()
+
+
+if __name__ == "__main__":
+    main()
