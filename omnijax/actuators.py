@@ -32,14 +32,16 @@ def init(u0, max_delay: int) -> ActuatorState:
     return ActuatorState(u0, jnp.broadcast_to(u0, (max_delay + 1,) + u0.shape))
 
 
-def step(a: ActuatorParams, s: ActuatorState, u_cmd, dt):
-    """Advance one plant step; returns (state, applied u, saturated mask)."""
+def step(a: ActuatorParams, s: ActuatorState, u_cmd, dt, lag=None):
+    """Advance one plant step; returns (state, applied u, saturated mask). ``lag`` is
+    ``lag_gain(dt, a.tau)``, passed in when the caller has hoisted it out of its loop."""
     if s.buf.shape[0] > 1:
         buf = jnp.concatenate([u_cmd[None], s.buf[:-1]], axis=0)
         target = jnp.take_along_axis(buf, a.delay[None, :], axis=0)[0]
     else:
         buf, target = s.buf, u_cmd
-    y_lag = s.y + lag_gain(dt, a.tau) * (target - s.y)
+    lag = lag_gain(dt, a.tau) if lag is None else lag
+    y_lag = s.y + lag * (target - s.y)
     max_dy = a.rate * dt
     y = s.y + jnp.clip(y_lag - s.y, -max_dy, max_dy)
     raw = y * a.gain

@@ -14,13 +14,18 @@ def body_rate(x):
     return frames.W(x[3:6]) @ x[9:12]
 
 
-def gyroscopic_moment(cfg, p: Params, x, u):
-    """Moment of the spinning propellers on the body: -omega_B x sum_n J_r s_n omega_n a_n,
-    with a_n the rotor axis and s_n its spin sign (rotor and servo accelerations neglected)."""
+def rotor_momentum(cfg, p: Params, u):
+    """Angular momentum of the propellers in body axes, sum_n J_r s_n omega_n a_n (3,), with a_n
+    the rotor axis and s_n its spin sign."""
     axes = configs.rotor_axes(cfg, u)  # (4, 3)
     spin = jnp.asarray(configs.SPIN_SIGN, dtype=u.dtype) * u[0:4]
-    h = p.J_r * (spin[:, None] * axes).sum(axis=0)
-    return -frames.cross(body_rate(x), h)
+    return p.J_r * (spin[:, None] * axes).sum(axis=0)
+
+
+def gyroscopic_moment(cfg, p: Params, x, u):
+    """Moment of the spinning propellers on the body, -omega_B x h (rotor and servo
+    accelerations neglected)."""
+    return -frames.cross(body_rate(x), rotor_momentum(cfg, p, u))
 
 
 def accelerations_from_wrench(p: Params, x, wrench_B, a_d=None):

@@ -16,7 +16,7 @@ import jax.numpy as jnp
 
 from . import actuators, configs, control, frames, metrics, perturbations, plant, trajectories
 from .configs import Configuration
-from .integrate import rk4_step
+from .integrate import lag_gain, rk4_step
 from .params import Params
 
 
@@ -132,8 +132,7 @@ def rollout(sim: Sim, cell: CellInputs, kappa, key):
     gains = cell.gains._replace(k=cell.gains.k * kappa) if sim.controller == "smc" else cell.gains
     model = control.control_model(cfg, draw.nominal, gains)
     Gb_true = configs.G_b(cfg, draw.plant)
-    P = jnp.asarray(cfg.P, f)
-    spin = jnp.asarray(configs.SPIN_SIGN, f)
+    lag = lag_gain(dt, draw.act.tau)  # loop-invariant: exp(-dt/tau) once per draw
     crit = cell.crit
 
     xd0, _, _ = trajectories.reference(cell.traj, jnp.zeros((), f))
@@ -146,11 +145,9 @@ def rollout(sim: Sim, cell: CellInputs, kappa, key):
 
     def plant_step(state, j):
         x, act, acc, u_cmd = state
-        act, u, sat = actuators.step(draw.act, act, u_cmd, dt)
-        v = configs.forward(cfg, u)
-        wrench = Gb_true @ v
-        axes = jnp.einsum("nkj,j->nk", P, configs.forward(cfg, u.at[0:4].set(1.0)))
-        h = draw.plant.J_r * ((spin * u[0:4])[:, None] * axes).sum(axis=0)  # rotor angular momentum
+        act, u, sat = actuators.step(draw.act, act, u_cmd, dt, lag)
+        wrench = Gb_true @ configs.forward(cfg, u)
+        h = plant.rotor_momentum(cfg, draw.plant, u)
         a_d = disturbance(sim, draw, j)
 
         def f_x(xx):
