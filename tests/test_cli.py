@@ -39,12 +39,17 @@ def one_error_line(capsys, argv) -> str:
     return err
 
 
-@pytest.mark.parametrize("name", ["quick", "maneuvers"])
+SHIPPED = {"quick": "8 cells x 64 draws = 512 draws", "maneuvers": "4 cells x 1 draws = 4 draws",
+           "paper_npcf": "12 cells x 1 draws = 12 draws", "paper_uif": "36 cells x 256 draws = 9216 draws",
+           "montecarlo": "2 cells x 4096 draws = 8192 draws"}
+
+
+@pytest.mark.parametrize("name", sorted(SHIPPED))
 def test_shipped_sweeps_validate(capsys, name):
     assert cli.main(["validate", str(ROOT / "sweeps" / f"{name}.yaml")]) == 0
     out = capsys.readouterr().out
-    expected = {"quick": "4 cells x 64 draws = 256 draws", "maneuvers": "4 cells x 1 draws = 4 draws"}[name]
-    assert expected in out and "c0003" in out
+    assert SHIPPED[name] in out and "c0001" in out
+    assert "share the same labels" not in out  # every cell is told apart by its labels (kappa too)
 
 
 def test_validate_errors(tmp_path, capsys):
@@ -152,7 +157,7 @@ def test_console_script_sets_host_devices(tmp_path):
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
     res = subprocess.run([exe, "validate", str(ROOT / "sweeps" / "quick.yaml")], capture_output=True, text=True,
                          env=env, timeout=120)
-    assert res.returncode == 0 and "256 draws" in res.stdout, res.stderr
+    assert res.returncode == 0 and "512 draws" in res.stdout, res.stderr
     code = ("from omnijax.sweep.executors import host_device_flags; host_device_flags()  # cli.main's first step\n"
             "import jax, os; print(jax.local_device_count(), os.cpu_count())")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)

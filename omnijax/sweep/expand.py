@@ -120,7 +120,8 @@ def summary(sweep: dict, cells_: list[dict], sims: dict) -> str:
              f"grid: {axes('grid')}", f"zip: {axes('zip')}",
              f"compiled groups: {groups} (distinct configuration, controller and sim)",
              f"output: {sweep['output']}"]
-    table = pd.DataFrame([c["labels"] for c in cells_])
+    swept_kappa = "kappa" in sweep["grid"] or "kappa" in sweep["zip"]
+    table = pd.DataFrame([{**c["labels"], **({"kappa": c["kappa"]} if swept_kappa else {})} for c in cells_])
     shown = table if n <= 40 else pd.concat([table.head(20), table.tail(5)])
     lines.append(shown.to_string(index=False))
     if n > 40:
