@@ -24,7 +24,6 @@ import os
 os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=%d" % (os.cpu_count() or 1))
 
 import argparse  # noqa: E402
-import importlib.util  # noqa: E402
 import json  # noqa: E402
 import shutil  # noqa: E402
 import subprocess  # noqa: E402
@@ -48,14 +47,8 @@ from omnijax.control import smc  # noqa: E402
 STATE = ("X", "Y", "Z", "phi", "theta", "psi", "Xd", "Yd", "Zd", "phid", "thetad", "psid")
 
 
-def load_reference():
-    spec = importlib.util.spec_from_file_location("numpy_reference", HERE / "numpy_reference.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-ref = load_reference()
+sys.path.insert(0, str(HERE))
+import numpy_reference as ref  # noqa: E402
 
 
 def check_settings() -> None:

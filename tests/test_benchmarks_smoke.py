@@ -7,30 +7,18 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from paper_matrices import paper_Gb
 
 BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
 CF_PYTHON = BENCH / ".venv-crazyflow" / "bin" / "python"
 
 
-def _load_reference():
-    spec = importlib.util.spec_from_file_location("numpy_reference", BENCH / "numpy_reference.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-ref = _load_reference()
+sys.path.insert(0, str(BENCH))
+import numpy_reference as ref  # noqa: E402
 
 
 def test_reference_gb_matches_paper_hedral_matrix():
-    kf, km, l, e = ref.K_F, ref.K_M, ref.L_ARM, ref.ECC
-    printed = np.array([
-        [kf, kf, 0, 0, 0, 0, 0, 0],
-        [0, 0, -kf, -kf, 0, 0, 0, 0],
-        [0, 0, 0, 0, kf, kf, kf, kf],
-        [-km, km, e * kf, e * kf, 0, 0, -l * kf, l * kf],
-        [e * kf, e * kf, km, -km, -l * kf, l * kf, 0, 0],
-        [0, 0, 0, 0, -km, km, -km, km]])
+    printed = paper_Gb("hedral", ref.K_F, ref.K_M, ref.L_ARM, ref.ECC)
     np.testing.assert_allclose(ref.hedral_gb(), printed, rtol=0, atol=1e-15)
 
 

@@ -3,33 +3,20 @@ import os
 import shutil
 import subprocess
 import sys
-import textwrap
 import types
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 
 from omnijax import cli, report
+from sweep_files import ROOT, TINY, write
 
-ROOT = Path(__file__).resolve().parents[1]
-TINY = """\
-name: tiny-cli
-description: Two cells of a tiny sweep.
-draws: 5
-chunk: 2
-sim: {duration: 0.5, dt: 2.0e-3, eval_start: 0.0}
-grid:
-  config: [hedral]
-  perturbations: [[], [{kind: mass, magnitude: {uniform: [-0.1, 0.1]}}]]
-"""
+TINY = TINY.replace("name: tiny", "name: tiny-cli\ndescription: Two cells of a tiny sweep.")
 
 
 def tiny(tmp_path, text=TINY):
-    path = tmp_path / "tiny.yaml"
-    path.write_text(textwrap.dedent(text))
-    return str(path)
+    return write(tmp_path, text)
 
 
 def one_error_line(capsys, argv) -> str:

@@ -1,29 +1,17 @@
 """Scale-out: the parts of a sweep sent to a Dask cluster (LocalCluster on loopback) give the
 same rows as the local executor; the CLI's --scheduler reaches the same code."""
 import textwrap
-from pathlib import Path
 
 import pandas as pd
 import pytest
 
 from omnijax import cli, sweep
 from omnijax.sweep.schema import SweepError
+from sweep_files import TINY, rows
 
 distributed = pytest.importorskip("distributed")
 
-TINY = """\
-name: tiny-dask
-draws: 5
-chunk: 2
-sim: {duration: 0.5, dt: 2.0e-3, eval_start: 0.0}
-grid:
-  config: [hedral]
-  perturbations: [[], [{kind: mass, magnitude: {uniform: [-0.1, 0.1]}}]]
-"""
-
-
-def rows(folder):
-    return pd.read_parquet(Path(folder) / "parts").sort_values(["cell_id", "draw"]).reset_index(drop=True)
+TINY = TINY.replace("name: tiny", "name: tiny-dask")
 
 
 @pytest.fixture(scope="module")

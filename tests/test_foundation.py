@@ -8,43 +8,11 @@ from omnijax import configs, frames, plant, rollout, runner
 from omnijax.control import allocation
 from omnijax.integrate import lag_gain, lag_step, rk4_step
 from omnijax.params import default_params, hover_speed
+from paper_matrices import paper_Gb
 
 F64 = jnp.float64
 P64 = default_params(F64)
-KF, KM, L, E = 6e-6, 4e-7, 0.3, 0.05
 FULL = ("hedral", "tilt", "tilt_hedral")
-
-
-def paper_Gb(name):
-    """The paper's printed G_b matrices, typed in from the text (section "PID-Based Controller")."""
-    kf, km, l, e = KF, KM, L, E
-    if name == "hedral":
-        return np.array([
-            [kf, kf, 0, 0, 0, 0, 0, 0],
-            [0, 0, -kf, -kf, 0, 0, 0, 0],
-            [0, 0, 0, 0, kf, kf, kf, kf],
-            [-km, km, e * kf, e * kf, 0, 0, -l * kf, l * kf],
-            [e * kf, e * kf, km, -km, -l * kf, l * kf, 0, 0],
-            [0, 0, 0, 0, -km, km, -km, km]])
-    if name == "tilt":
-        return np.array([
-            [0, 0, kf, kf, 0, 0, 0, 0],
-            [-kf, -kf, 0, 0, 0, 0, 0, 0],
-            [0, 0, 0, 0, kf, kf, kf, kf],
-            [e * kf, e * kf, -km, km, 0, 0, -l * kf, l * kf],
-            [km, -km, e * kf, e * kf, -l * kf, l * kf, 0, 0],
-            [-l * kf, l * kf, l * kf, -l * kf, -km, km, -km, km]])
-    left = np.array([
-        [kf, kf, 0, 0, 0, 0, kf, kf],
-        [0, 0, -kf, -kf, -kf, -kf, 0, 0],
-        [0, 0, 0, 0, 0, 0, 0, 0],
-        [-km, km, e * kf, e * kf, e * kf, e * kf, -km, km],
-        [e * kf, e * kf, km, -km, km, -km, e * kf, e * kf],
-        [0, 0, 0, 0, -l * kf, l * kf, l * kf, -l * kf]])
-    right = np.array([
-        [0, 0, 0, 0], [0, 0, 0, 0], [kf, kf, kf, kf],
-        [0, 0, -l * kf, l * kf], [-l * kf, l * kf, 0, 0], [-km, km, -km, km]])
-    return np.hstack([left, right])
 
 
 @pytest.mark.parametrize("name", FULL)

@@ -5,7 +5,6 @@ import os
 import signal
 import subprocess
 import sys
-import textwrap
 import time
 from pathlib import Path
 
@@ -17,23 +16,11 @@ from omnijax import sweep
 from omnijax.sweep import io
 from omnijax.sweep.executors import LocalExecutor
 from omnijax.sweep.schema import SweepError
-
-ROOT = Path(__file__).resolve().parents[1]
-TINY = """\
-name: tiny
-draws: 5
-chunk: 2
-sim: {duration: 0.5, dt: 2.0e-3, eval_start: 0.0}
-grid:
-  config: [hedral]
-  perturbations: [[], [{kind: mass, magnitude: {uniform: [-0.1, 0.1]}}]]
-"""
-
+from sweep_files import ROOT, TINY, rows, write
 
 def load(tmp_path, text=TINY, name="tiny.yaml"):
-    path = tmp_path / name
-    path.write_text(textwrap.dedent(text))
-    return sweep.load(path), str(path)
+    path = write(tmp_path, text, name)
+    return sweep.load(path), path
 
 
 class Counting(LocalExecutor):
@@ -45,10 +32,6 @@ class Counting(LocalExecutor):
         for p, df in super().map(parts):
             self.names.append(p.name)
             yield p, df
-
-
-def rows(folder):
-    return pd.read_parquet(Path(folder) / "parts").sort_values(["cell_id", "draw"]).reset_index(drop=True)
 
 
 @pytest.fixture(scope="module")
