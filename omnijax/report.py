@@ -1,8 +1,8 @@
 """Tables and figures of a results folder, rebuilt from its parquet parts alone.
 
 ``report(DIR)`` reads every row (``omnijax.sweep.read``), builds the sweep's table
-(``TABLES[name](df)``: a DataFrame, or (DataFrame, text)), writes ``DIR/report.md``,
-``DIR/table.parquet`` and figures under ``DIR/figures/`` (PNG, matplotlib Agg), and returns
+(``TABLES[name](df)``: a DataFrame, or (DataFrame, text)), writes ``DIR/_report.md``,
+``DIR/_table.parquet`` and figures under ``DIR/_figures/`` (PNG, matplotlib Agg), and returns
 (table, markdown). Nothing is simulated. The label columns that identify a cell are in
 ``df.attrs["label_columns"]``.
 """
@@ -163,10 +163,10 @@ def report(folder, table: str | None = None, figures: bool = True) -> tuple[pd.D
     md = _header(df, man, name) + "\n" + to_markdown(tab) + "\n" + (f"\n{text.strip()}\n" if text else "")
     written = []
     if figures:
-        (folder / "figures").mkdir(exist_ok=True)
-        written = FIGURES[name](df, tab, folder / "figures")
+        (folder / io.FIGURES).mkdir(exist_ok=True)
+        written = FIGURES[name](df, tab, folder / io.FIGURES)
         if written:
-            md += "\n" + "\n".join(f"![{p.stem}](figures/{p.name})" for p in written) + "\n"
-    io.atomic_write(folder / "report.md", lambda tmp: Path(tmp).write_text(md))
-    io.write_table(folder / "table.parquet", tab, {"table": name, "sweep_hash": man.get("hash")})
+            md += "\n" + "\n".join(f"![{p.stem}]({io.FIGURES}/{p.name})" for p in written) + "\n"
+    io.atomic_write(folder / io.REPORT, lambda tmp: Path(tmp).write_text(md))
+    io.write_table(folder / io.TABLE, tab, {"table": name, "sweep_hash": man.get("hash")})
     return tab, md

@@ -53,17 +53,19 @@ def test_sweep_then_report_from_parquet_alone(tmp_path, capsys):
     cap = capsys.readouterr()
     assert "6/6 parts 100.0%" in cap.err and "ETA" in cap.err
     assert "| c0001 | hedral | smc | m3 | mass | 5 | 5 | 0 | 0 | 0 |" in cap.out
-    (out / "report.md").unlink()
-    shutil.rmtree(out / "figures")
-    (out / "table.parquet").unlink()
+    (out / "_report.md").unlink()
+    shutil.rmtree(out / "_figures")
+    (out / "_table.parquet").unlink()
     assert cli.main(["report", str(out)]) == 0
     md = capsys.readouterr().out
-    assert md.strip() == (out / "report.md").read_text().strip()
+    assert md.strip() == (out / "_report.md").read_text().strip()
     assert "Two cells of a tiny sweep." in md and "10 rows, 2 cells" in md
-    assert (out / "figures" / "rms_pos.png").stat().st_size > 1000
+    assert (out / "_figures" / "rms_pos.png").stat().st_size > 1000
     # the printed numbers are the rows' own quantiles
     df = pd.read_parquet(out / "parts")
-    table = pd.read_parquet(out / "table.parquet")
+    whole = pd.read_parquet(out)  # the folder itself: exactly the rows (side files start with '_')
+    assert len(whole) == len(df) == 10 and set(whole.columns) == set(df.columns)
+    table = pd.read_parquet(out / "_table.parquet")
     for cell, grp in df.groupby("cell_id"):
         row = table[table.cell_id == cell].iloc[0]
         for m in ("rms_pos", "rms_att_deg", "npcf"):
@@ -105,8 +107,8 @@ def test_uif_table_of_a_bisect_sweep(tmp_path, capsys):
     assert len(df) == 4 and {"kappa_star", "unreachable"} <= set(df.columns)
     assert cli.main(["report", str(out)]) == 0
     md = capsys.readouterr().out
-    assert "uif table" in md and "uif_median" in md and (out / "figures" / "uif.png").exists()
-    table = pd.read_parquet(out / "table.parquet")
+    assert "uif table" in md and "uif_median" in md and (out / "_figures" / "uif.png").exists()
+    table = pd.read_parquet(out / "_table.parquet")
     assert set(table.perturbation) == {"none", "mass"}
     nominal = table[table.perturbation == "none"].iloc[0]
     assert nominal.kappa_o == pytest.approx(df[df.perturbation == "none"].kappa_star.median())

@@ -32,7 +32,7 @@ def test_dask_rows_equal_local_rows(tmp_path, cluster, capsys):
     pd.testing.assert_frame_equal(rows(tmp_path / "dask"), rows(local))
     assert sorted(p.name for p in (tmp_path / "dask" / "parts").iterdir()) == sorted(
         p.name for p in (local / "parts").iterdir())
-    assert (tmp_path / "dask" / "report.md").exists()
+    assert (tmp_path / "dask" / "_report.md").exists()
 
 
 def test_unreachable_scheduler_is_one_clear_error():

@@ -51,7 +51,7 @@ def test_parts_manifest_and_metadata(done):
     assert set(df.perturbation) == {"none", "mass"} and (df.status_name == "ok").all()
     assert (df[df.perturbation == "none"].m_plant == 1.0).all()
     assert df[df.perturbation == "mass"].m_plant.between(0.9, 1.1).all() and df.m_plant.nunique() == 6
-    man = json.loads((folder / "sweep.json").read_text())
+    man = json.loads((folder / "_sweep.json").read_text())
     import jax
 
     import omnijax
@@ -110,7 +110,7 @@ def test_another_sweeps_folder_is_not_overwritten(done, tmp_path):
     (out / "notes.txt").write_text("mine")
     sweep.run(other, osrc, out=out, force=True, progress=False)
     assert len(rows(out)) == 8 and (out / "notes.txt").read_text() == "mine"
-    assert json.loads((out / "sweep.json").read_text())["hash"] == io.sweep_hash(other)
+    assert json.loads((out / "_sweep.json").read_text())["hash"] == io.sweep_hash(other)
 
 
 def test_output_paths_are_checked_first(done, tmp_path):

@@ -2,9 +2,12 @@
 
 Layout of ``DIR``::
 
-    sweep.json                  manifest: normalized sweep, its hash, omnijax and jax versions
+    _sweep.json                 manifest: normalized sweep, its hash, omnijax and jax versions
     parts/c0003-00002.parquet   rows of cell c0003, draws [2 chunk, 3 chunk)
-    report.md, table.parquet, figures/   written by ``omnijax report``
+    _report.md, _table.parquet, _figures/   written by ``omnijax report``
+
+Everything but the rows starts with '_' (or '.', for temporaries), which pyarrow's dataset
+discovery skips: ``pd.read_parquet(DIR)`` reads exactly the rows.
 
 Every file is written to a hidden temporary name in its own folder, fsynced, then renamed
 over its final name (``os.replace``), so a killed run leaves only whole files. Each part
@@ -22,8 +25,9 @@ import pyarrow.parquet as pq
 
 from .schema import SweepError
 
-MANIFEST = "sweep.json"
+MANIFEST = "_sweep.json"
 PARTS = "parts"
+REPORT, TABLE, FIGURES = "_report.md", "_table.parquet", "_figures"  # written by the report
 UNHASHED = ("output", "description", "report")  # settings that do not change any row
 
 

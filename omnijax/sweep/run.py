@@ -19,7 +19,7 @@ from .executors import LocalExecutor, Part
 from .progress import Progress
 from .schema import SweepError
 
-OWN_FILES = ("report.md", "table.parquet")
+OWN_FILES = (io.REPORT, io.TABLE)
 
 
 def plan(sweep: dict, cells: list[dict]) -> list[Part]:
@@ -49,8 +49,8 @@ def _remove_own(folder: Path) -> None:
     io.clean_temporaries(folder)
     for name in OWN_FILES + (io.MANIFEST,):
         (folder / name).unlink(missing_ok=True)
-    if (folder / "figures").is_dir():
-        shutil.rmtree(folder / "figures")
+    if (folder / io.FIGURES).is_dir():
+        shutil.rmtree(folder / io.FIGURES)
 
 
 def claim(folder: Path, sweep: dict, h: str, total: int, resume=False, force=False) -> dict | None:
