@@ -130,6 +130,17 @@ def test_closed_loop_maneuver3_short(name):
     assert c.max_pos_m < 1e-7 and c.max_att_deg < 1e-6 and c.max_input_rel < 1e-7, info
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("name", FULL)
+def test_closed_loop_maneuver3_30s(name):
+    """The issue's full check: 30 s of maneuver 3, within 1 cm and 0.5 deg (about 15 s each)."""
+    from omnijax.verify import compare
+
+    c = compare.compare(name, duration=30.0, omnijax_side="auto")
+    assert len(c.mujoco.t) >= 29999
+    assert c.max_pos_m < 0.01 and c.max_att_deg < 0.5, (c.max_pos_m, c.max_att_deg)
+
+
 def test_cli_writes_figure(tmp_path, capsys):
     from omnijax.verify import compare
 
