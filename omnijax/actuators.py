@@ -10,7 +10,7 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
-from .integrate import lag_gain
+from .integrate import lag_gain, lag_step
 
 
 class ActuatorParams(NamedTuple):
@@ -40,8 +40,7 @@ def step(a: ActuatorParams, s: ActuatorState, u_cmd, dt, lag=None):
         target = jnp.take_along_axis(buf, a.delay[None, :], axis=0)[0]
     else:
         buf, target = s.buf, u_cmd
-    lag = lag_gain(dt, a.tau) if lag is None else lag
-    y_lag = s.y + lag * (target - s.y)
+    y_lag = lag_step(s.y, target, lag_gain(dt, a.tau) if lag is None else lag)
     max_dy = a.rate * dt
     y = s.y + jnp.clip(y_lag - s.y, -max_dy, max_dy)
     raw = y * a.gain

@@ -5,7 +5,6 @@ Every field is an array leaf, so a Monte Carlo draw can carry its own values and
 """
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
 import jax.numpy as jnp
@@ -60,10 +59,3 @@ def validate(values) -> None:
 def hover_speed(p: Params):
     """omega_h = sqrt(m g / (4 k_f)), rad/s: the rotor speed of a level hover with beta = 0."""
     return jnp.sqrt(p.m * p.g / (4.0 * p.k_f))
-
-
-def cast(p: Params, dtype) -> Params:
-    return Params(*(jnp.asarray(x, dtype=dtype) for x in p))
-
-
-DEG = math.pi / 180.0

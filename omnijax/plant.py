@@ -63,12 +63,6 @@ def T_matrix(p: Params, x):
     return jnp.block([[top, z], [z, bot]])
 
 
-def T_inv_apply(p: Params, x, w):
-    """T(x)^{-1} w = [m R_O w_p; J (W w_o)] in closed form: the body wrench that produces w."""
-    o = x[3:6]
-    return jnp.concatenate([p.m * (frames.R_O(o) @ w[0:3]), p.J * (frames.W(o) @ w[3:6])])
-
-
 def affine_G(cfg, p: Params, x):
     """G(x) = T(x) G_b (6, nv)."""
     return T_matrix(p, x) @ configs.G_b(cfg, p)

@@ -176,3 +176,30 @@ def test_singular_attitude_is_a_status():
     assert list(res["status"]) == [2, 2]  # singular_attitude
     for k in ("rms_pos", "npcf", "pcf", "max_att_deg"):
         assert np.all(np.isfinite(res[k])), k
+
+
+@pytest.mark.parametrize("name", FULL)
+def test_gyroscopic_term_conserves_total_momentum(name):
+    """Rotors spinning at constant speed (thrust and drag switched off, no gravity): the body's
+    kinetic energy and the total angular momentum R_O^T (J omega + h) are conserved, h being the
+    rotors' momentum, fixed in the body (an independent law for the gyroscopic moment)."""
+    cfg = configs.get_config(name)
+    p = P64._replace(g=jnp.asarray(0.0), k_f=jnp.asarray(0.0), k_m=jnp.asarray(0.0), J_r=jnp.asarray(3e-5))
+    u = jnp.concatenate([jnp.array([600.0, 650.0, 700.0, 620.0]), jnp.full(cfg.nv - 4, 0.3)])
+    h = plant.rotor_momentum(cfg, p, u)
+    assert float(jnp.linalg.norm(h)) > 1e-4  # net momentum of the four rotors is not zero
+    f = lambda x: jnp.concatenate([x[6:12], plant.accelerations(cfg, p, x, u, gyroscopic=True)])  # noqa: E731
+    x0 = jnp.zeros(12, F64).at[3:6].set(jnp.array([0.1, -0.2, 0.3])).at[9:12].set(jnp.array([0.4, 0.2, 1.0]))
+    xT = jax.lax.scan(lambda x, _: (rk4_step(f, x, 1e-3), None), x0, None, length=5000)[0]
+
+    def totals(x):
+        w = frames.W(x[3:6]) @ x[9:12]
+        return 0.5 * jnp.sum(p.J * w * w), frames.R_O(x[3:6]).T @ (p.J * w + h)
+
+    (E0, L0), (E1, L1) = totals(x0), totals(xT)
+    assert abs(float(E1 - E0)) / float(E0) < 1e-9
+    assert float(jnp.linalg.norm(L1 - L0) / jnp.linalg.norm(L0)) < 1e-9
+    # and it matters: without the term the body's motion differs
+    f0 = lambda x: jnp.concatenate([x[6:12], plant.accelerations(cfg, p, x, u)])  # noqa: E731
+    x_no = jax.lax.scan(lambda x, _: (rk4_step(f0, x, 1e-3), None), x0, None, length=5000)[0]
+    assert float(jnp.max(jnp.abs(x_no - xT))) > 1e-3
