@@ -68,7 +68,7 @@ def check_settings() -> None:
 def omnijax_series(duration: float, dtype=jnp.float64):
     """(t, x, u_cmd, u_applied) of one omnijax draw with no uncertainties."""
     sim = R.make_sim("hedral", "smc", duration=duration, dt=1e-3, control_dt=1e-3, eval_start=0.0,
-                     max_delay=0, record=True)
+                     max_delay=0, record=True, initial="rest")  # the reference starts at rest
     cell = runner.make_cell(sim, "m3", perturbations_spec=[], dtype=dtype)
     fn = jax.jit(lambda k, key: R.rollout(sim, cell, k, key))
     metrics, _, (t, x, xref, u_cmd, u_app) = fn(jnp.asarray(1.0, dtype), perturbations.draw_key(0, 0))

@@ -1,5 +1,5 @@
-"""Fixed-step integration: classical RK4 for the rigid body, exact steps for first-order lags."""
-import jax.numpy as jnp
+"""Fixed-step integration: classical RK4 for the rigid body, with inputs evaluated at the
+stage times, and compensated (Neumaier) summation for long accumulations."""
 
 
 def rk4_step(f, x, dt):
@@ -11,14 +11,16 @@ def rk4_step(f, x, dt):
     return x + (dt / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
 
 
-def lag_gain(dt, tau):
-    """1 - exp(-dt/tau): the exact zero-order-hold step of y' = (u - y)/tau (NOTES point 4).
-    tau = 0 gives 1 (no lag)."""
-    tau = jnp.asarray(tau)
-    safe = jnp.where(tau > 0, tau, 1.0)
-    return jnp.where(tau > 0, -jnp.expm1(-dt / safe), 1.0)
+def rk4_step_inputs(f, x, dt, u0, u_half, u1):
+    """One RK4 step of x' = f(x, u(t)) with u known at the stage times t0, t0 + dt/2, t0 + dt:
+    fourth order when u(t) is smooth over the step."""
+    k1 = f(x, u0)
+    k2 = f(x + 0.5 * dt * k1, u_half)
+    k3 = f(x + 0.5 * dt * k2, u_half)
+    k4 = f(x + dt * k3, u1)
+    return x + (dt / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
 
 
-def lag_step(y, u, gain):
-    """y += (1 - exp(-dt/tau)) (u - y), exact for u held over the step."""
-    return y + gain * (u - y)
+def simpson(f0, f_half, f1, dt):
+    """Integral over one step from the values at t0, t0 + dt/2, t0 + dt (the RK4 quadrature)."""
+    return (dt / 6.0) * (f0 + 4.0 * f_half + f1)

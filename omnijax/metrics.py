@@ -1,5 +1,15 @@
 """Run metrics: power factors (eqs. PCF, NPCF, CF), tracking errors, settling, chattering,
-saturation and status. Accumulated inside the time loop (``Acc``) and finished at the end."""
+saturation and status. Accumulated inside the time loop (``Acc``) and finished at the end.
+
+Long sums (power, squared errors, total variation) are blocked: each step adds to a block sum
+that is folded into the total every ``BLOCK`` control steps, so no addend is ever small
+against its sum and a float32 run's metrics agree with float64 to ~1e-6 however long the
+flight (a naive float32 sum of the 1.26e5 steps of a 125.7 s flight loses 1e-3). Compensated
+(Kahan) summation was tried first: XLA's CPU fusion recomputes the addend in several fusions,
+so the error term is not the rounding error of the add, and it recovered only part of it. A draw whose status
+is not ok gets NaN for every metric of the whole flight (it did not fly it); what it flew is in
+the ``*_flown`` columns, beside ``flown_time``.
+"""
 from typing import NamedTuple
 
 import jax.numpy as jnp
@@ -8,24 +18,57 @@ import jax.numpy as jnp
 OK, DIVERGED, SINGULAR, NONFINITE = 0, 1, 2, 3
 STATUS_NAMES = {OK: "ok", DIVERGED: "diverged", SINGULAR: "singular_attitude", NONFINITE: "non_finite"}
 
+WHOLE_FLIGHT = ("rms_pos", "max_pos", "rms_att_deg", "max_att_deg", "settling_time", "pcf", "npcf",
+                "chatter_omega", "chatter_beta", "chatter_gamma", "sat_omega_frac", "sat_angle_frac")
+"""Metrics that describe the whole flight: NaN for a draw that did not finish it."""
+
+
+BLOCK = 256  # control steps per block of the blocked sums
+SUMS = ("pos_sq", "att_sq", "power", "pos_sq_all", "att_sq_all")  # then tv (nu,)
+
 
 class Acc(NamedTuple):
-    pos_sq: jnp.ndarray  # sum of |p - p_d|^2 over the evaluation window
-    att_sq: jnp.ndarray
+    hi: jnp.ndarray  # (len(SUMS) + nu,) folded sums: SUMS, then the total variation of u_cmd per input
+    lo: jnp.ndarray  # (len(SUMS) + nu,) the current block's sums
     pos_max: jnp.ndarray
     att_max: jnp.ndarray
-    n_eval: jnp.ndarray
+    n_eval: jnp.ndarray  # control steps in the evaluation window
     last_out: jnp.ndarray  # last time (s) the error was outside the settling band
-    power: jnp.ndarray  # integral of sqrt(sum omega^4) dt, whole run
-    tv: jnp.ndarray  # (nu,) total variation of u_cmd over the evaluation window
     sat_omega: jnp.ndarray  # plant steps with a rotor-speed limit binding
     sat_angle: jnp.ndarray
     n_plant: jnp.ndarray
+    n_all: jnp.ndarray  # control steps flown (for *_flown)
+
+
+"""pos_sq, att_sq: |p - p_d|^2, |o - o_d|^2 over the evaluation window; power: the integral of
+sqrt(sum omega^4) dt over the whole run; *_all: over every control step flown."""
 
 
 def acc_init(nu, dtype):
     z = jnp.zeros((), dtype)
-    return Acc(z, z, z, z, z, z, z, jnp.zeros(nu, dtype), z, z, z)
+    v = jnp.zeros(len(SUMS) + nu, dtype)
+    return Acc(v, v, z, z, z, z, z, z, z, z)
+
+
+def add(acc: Acc, tv=None, **terms) -> Acc:
+    """acc with the block sums of ``terms`` (names in SUMS) and of ``tv`` (nu,) increased."""
+    lo = acc.lo
+    for name, x in terms.items():
+        lo = lo.at[SUMS.index(name)].add(x)
+    if tv is not None:
+        lo = lo.at[len(SUMS):].add(tv)
+    return acc._replace(lo=lo)
+
+
+def fold(acc: Acc, now) -> Acc:
+    """Fold the block sums into the totals when ``now`` (every BLOCK control steps)."""
+    return acc._replace(hi=jnp.where(now, acc.hi + acc.lo, acc.hi), lo=jnp.where(now, 0.0, acc.lo))
+
+
+def total(acc: Acc, name):
+    """The value of sum ``name`` (or 'tv')."""
+    s = acc.hi + acc.lo
+    return s[len(SUMS):] if name == "tv" else s[SUMS.index(name)]
 
 
 def pcf_integrand(omega):
@@ -44,15 +87,16 @@ def cf(npcf_1, npcf_2):
     return 200.0 * abs(npcf_1 - npcf_2) / (npcf_1 + npcf_2)
 
 
-def finish(acc: Acc, p_plant, duration, window, nu_omega=4):
-    """Scalars of one run from its accumulators."""
+def finish(acc: Acc, p_plant, duration, window, status, fail_time, nu_omega=4):
+    """Scalars of one run from its accumulators. ``p_plant`` normalises NPCF (the cell's nominal
+    m, g, k_f); a failed draw's whole-flight metrics are NaN."""
     n = jnp.maximum(acc.n_eval, 1.0)
-    pcf = acc.power / duration
-    tv = acc.tv / window
+    pcf = total(acc, "power") / duration
+    tv = total(acc, "tv") / window
     rad2deg = 180.0 / jnp.pi
     out = dict(
-        rms_pos=jnp.sqrt(acc.pos_sq / n), max_pos=acc.pos_max,
-        rms_att_deg=jnp.sqrt(acc.att_sq / n) * rad2deg, max_att_deg=acc.att_max * rad2deg,
+        rms_pos=jnp.sqrt(total(acc, "pos_sq") / n), max_pos=acc.pos_max,
+        rms_att_deg=jnp.sqrt(total(acc, "att_sq") / n) * rad2deg, max_att_deg=acc.att_max * rad2deg,
         settling_time=acc.last_out, pcf=pcf, npcf=npcf_from_pcf(pcf, p_plant),
         chatter_omega=tv[:nu_omega].mean(), chatter_beta=tv[nu_omega:nu_omega + 4].mean() * rad2deg,
         sat_omega_frac=acc.sat_omega / jnp.maximum(acc.n_plant, 1.0),
@@ -60,4 +104,16 @@ def finish(acc: Acc, p_plant, duration, window, nu_omega=4):
     )
     if tv.shape[0] > nu_omega + 4:
         out["chatter_gamma"] = tv[nu_omega + 4:].mean() * rad2deg
+    ok = status == OK
+    nan = jnp.asarray(jnp.nan, pcf.dtype)
+    out = {k: jnp.where(ok, v, nan) for k, v in out.items()}
+    flown = jnp.where(ok, jnp.asarray(duration, pcf.dtype), fail_time)
+    n_all = jnp.maximum(acc.n_all, 1.0)
+    out.update(
+        flown_time=flown,
+        rms_pos_flown=jnp.sqrt(total(acc, "pos_sq_all") / n_all),
+        rms_att_deg_flown=jnp.sqrt(total(acc, "att_sq_all") / n_all) * rad2deg,
+        npcf_flown=npcf_from_pcf(total(acc, "power") / jnp.maximum(flown, 1e-9), p_plant),
+        fail_time=jnp.where(ok, nan, fail_time),
+    )
     return out

@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import turbulence
 from .actuators import ActuatorParams
 from .params import Params
 
@@ -32,33 +33,63 @@ class Kind:
 
 
 SIGNS = {"random": 0.0, "positive": 1.0, "negative": -1.0}
+DIRECTIONS = {"axes": 0.0, "random": 1.0}
+SERVO_ERROR_READINGS = {"gain": 0.0, "offset": 1.0}
+BLDC_ERROR_ON = {"speed": 0.0, "thrust": 1.0}
+SERVO_DELAY_READINGS = {"slew_rate": 0.0, "lag": 1.0, "transport": 2.0}
+SERVO_OFFSET_SCALE = math.pi / 2  # rad: a servo offset error eps is eps times the servo's half range (90 deg)
 
 KINDS = {
     "random_disturbance": Kind(
-        "disturbance accelerations xi_X g, xi_Y g redrawn at sim.disturbance_rate_hz (item d)",
-        "fraction of g, per axis", {"uniform": [0.0353, 0.0707]}, {"sign": "positive"}),
+        "disturbance accelerations xi_X g, xi_Y g redrawn at sim.disturbance_rate_hz (item d); direction "
+        "'random': the vector (xi_X, xi_Y) turned to a random horizontal direction at each redraw (its "
+        "resultant, 5-10 % of g, kept); 'axes': along +-X and +-Y with the sign option",
+        "fraction of g, per axis", {"uniform": [0.0353, 0.0707]}, {"direction": "random", "sign": "positive"}),
     "constant_disturbance": Kind(
-        "constant disturbance accelerations xi_X g, xi_Y g, drawn once per draw",
-        "fraction of g, per axis", {"uniform": [0.0353, 0.0707]}, {"sign": "positive"}),
-    "servo_error": Kind("servo angle applied as beta (1 + eps), eps per servo (item b)", "relative",
-                        {"uniform": [0.01, 0.05]}, {"sign": "random"}),
-    "bldc_error": Kind("rotor speed applied as omega (1 + eps), eps per motor (item b)", "relative",
-                       {"uniform": [0.04, 0.10]}, {"sign": "random"}),
-    "servo_delay": Kind("first-order servo lag with this time constant (item a, NOTES 4)", "s", 0.01,
-                        {"transport_delay": 0.0, "rate_limit": math.inf}),
+        "constant disturbance accelerations xi_X g, xi_Y g, drawn once per draw (direction as for "
+        "random_disturbance, drawn once)",
+        "fraction of g, per axis", {"uniform": [0.0353, 0.0707]}, {"direction": "axes", "sign": "positive"}),
+    "servo_error": Kind("servo angle error, eps per servo (item b): reading 'gain' applies beta (1 + eps), "
+                        "'offset' applies beta + eps * 90 deg", "relative",
+                        {"uniform": [0.01, 0.05]}, {"sign": "random", "reading": "gain"}),
+    "bldc_error": Kind("BLDC error, eps per motor (item b): on 'speed' applies omega (1 + eps) (a thrust error "
+                       "of ~2 eps), on 'thrust' applies k_f omega^2 (1 + eps)", "relative",
+                       {"uniform": [0.04, 0.10]}, {"sign": "random", "on": "speed"}),
+    "servo_delay": Kind("servo dynamics (item a, NOTES 4): reading 'slew_rate' is a datasheet speed, this many "
+                        "seconds per 60 deg (0.4: 150 deg/s); 'lag' a first-order lag with this time constant "
+                        "(s); 'transport' a pure delay of this many seconds. transport_delay (s) and rate_limit "
+                        "(rad/s) add to any reading", "s (per 60 deg for slew_rate)", 0.4,
+                        {"reading": "slew_rate", "transport_delay": 0.0, "rate_limit": math.inf}),
     "bldc_delay": Kind("first-order BLDC lag with this time constant (item a)", "s", 100e-6,
                        {"transport_delay": 0.0, "rate_limit": math.inf}),
     "mass": Kind("plant mass m (1 + delta) (item c)", "relative", 0.05),
     "prop_coeffs": Kind("plant k_f and k_m times (1 + delta) (item c)", "relative", -0.10),
     "inertia": Kind("plant J times (1 + delta) (item c)", "relative", 0.20),
-    "gyroscopic": Kind("plant has the propellers' gyroscopic moment, J_r times this; the controller "
-                       "never models it", "scale of J_r", 1.0),
+    "gyroscopic": Kind("plant has the propellers' full gyroscopic reaction -(omega_B x h + dh/dt), J_r times "
+                       "this; the controller never models it", "scale of J_r", 1.0),
     "unmodeled_eccentricity": Kind("plant has CoG eccentricity of this value, the controller's model e = 0 "
                                    "(default: the cell's e)", "m", None),
     "eccentricity_error": Kind("plant e (1 + delta), controller keeps e (item c)", "relative", 0.20),
+    "torque_disturbance": Kind("constant external torque on the body, per body axis, drawn once per draw",
+                               "N m, per axis", {"uniform": [0.005, 0.01]}, {"sign": "random"}),
+    "dryden_turbulence": Kind(
+        "MIL-F-8785C Dryden gusts (low altitude) u, v, w along inertial X, Y, Z, felt as a linear drag "
+        "acceleration drag * gust; magnitude scales the intensity's W20 (light 15, moderate 30, severe 45 kt); "
+        "airspeed (m/s) is the convection speed of the frozen turbulence, floored at turbulence.V_MIN",
+        "scale of W20", 1.0, {"intensity": "light", "altitude": 10.0, "airspeed": 5.0, "drag": 0.3}),
 }
+CHOICES = {"sign": SIGNS, "direction": DIRECTIONS, "reading": None, "on": BLDC_ERROR_ON, "intensity": None}
 NAMES = tuple(KINDS)
 INDEX = {n: i for i, n in enumerate(NAMES)}
+
+
+def _choices(kind: str, key: str) -> dict | None:
+    """The allowed values of a choice option, or None for a number option."""
+    if key == "reading":
+        return SERVO_ERROR_READINGS if kind == "servo_error" else SERVO_DELAY_READINGS
+    if key == "intensity":
+        return turbulence.INTENSITY_W20
+    return CHOICES.get(key)
 
 
 class PerturbationSet(NamedTuple):
@@ -75,6 +106,15 @@ class PerturbationSet(NamedTuple):
     servo_rate: jnp.ndarray  # rad/s
     bldc_transport: jnp.ndarray  # s
     bldc_rate: jnp.ndarray  # rad/s^2
+    rd_direction: jnp.ndarray  # random_disturbance: 0 axes, 1 random
+    cd_direction: jnp.ndarray  # constant_disturbance
+    servo_offset: jnp.ndarray  # servo_error: 0 gain, 1 offset
+    bldc_thrust: jnp.ndarray  # bldc_error: 0 on speed, 1 on thrust
+    servo_reading: jnp.ndarray  # servo_delay: 0 slew_rate, 1 lag, 2 transport
+    dryden_w20: jnp.ndarray  # m/s, the intensity's wind speed at 20 ft
+    dryden_altitude: jnp.ndarray  # m
+    dryden_airspeed: jnp.ndarray  # m/s
+    dryden_drag: jnp.ndarray  # 1/s, drag acceleration per unit gust speed
 
 
 def _dist(mag, where):
@@ -98,6 +138,10 @@ def _dist(mag, where):
                          f"with std >= 0, got {mag!r}")
     raise ValueError(f"{where}: magnitude must be a number, {{uniform: [lo, hi]}} or {{normal: [mean, std]}}, "
                      f"got {mag!r}")
+
+
+READING_DEFAULTS = {("servo_delay", "lag"): 0.01, ("servo_delay", "transport"): 0.01}
+"""Default magnitudes of readings whose unit differs from the kind's default reading."""
 
 
 def normalize(specs, where: str = "perturbations", e_nominal: float = 0.05) -> list:
@@ -124,17 +168,28 @@ def normalize(specs, where: str = "perturbations", e_nominal: float = 0.05) -> l
         if extra:
             raise ValueError(f"{w}: unknown key(s) {sorted(extra)} for kind {name!r}; allowed: "
                              f"{['kind', 'magnitude'] + list(kind.options)}")
-        mag = spec.get("magnitude", kind.default if kind.default is not None else e_nominal)
-        _dist(mag, f"{w}.magnitude")
         opts = {}
         for key, default in kind.options.items():
             val = spec.get(key, default)
-            if key == "sign":
-                if val not in SIGNS:
-                    raise ValueError(f"{w}.sign: expected one of {list(SIGNS)}, got {val!r}")
+            choices = _choices(name, key)
+            if choices is not None:
+                if not isinstance(val, str) or val not in choices:
+                    raise ValueError(f"{w}.{key}: expected one of {list(choices)}, got {val!r}")
             elif isinstance(val, bool) or not isinstance(val, (int, float)) or not val >= 0:
                 raise ValueError(f"{w}.{key}: expected a non-negative number, got {val!r}")
+            elif key == "airspeed" and not val > 0:
+                raise ValueError(f"{w}.airspeed: expected a positive speed in m/s, got {val!r}")
             opts[key] = val
+        if "sign" in spec and opts.get("direction") == "random":
+            raise ValueError(f"{w}.sign: has no meaning with direction: random (the direction is drawn); "
+                             "use direction: axes to fix the signs")
+        default_mag = READING_DEFAULTS.get((name, opts.get("reading")), kind.default)
+        mag = spec.get("magnitude", default_mag if default_mag is not None else e_nominal)
+        lo, hi, _, sd, normal = _dist(mag, f"{w}.magnitude")
+        if name in ("servo_delay", "bldc_delay", "dryden_turbulence") and (normal or lo < 0):
+            raise ValueError(f"{w}.magnitude: {name} needs a fixed or uniform non-negative magnitude, got {mag!r}")
+        if name == "servo_delay" and opts["reading"] == "slew_rate" and not lo > 0:
+            raise ValueError(f"{w}.magnitude: the slew_rate reading needs seconds per 60 deg > 0, got {mag!r}")
         out.append({"kind": name, "magnitude": mag, **opts})
     return out
 
@@ -148,24 +203,44 @@ def build(specs, dtype=jnp.float32) -> PerturbationSet:
     """The traced PerturbationSet of normalized specs."""
     K = len(NAMES)
     a = {k: np.zeros(K) for k in ("on", "lo", "hi", "mu", "sd", "normal", "sign")}
-    opt = dict(servo_transport=0.0, servo_rate=math.inf, bldc_transport=0.0, bldc_rate=math.inf)
+    opt = dict(servo_transport=0.0, servo_rate=math.inf, bldc_transport=0.0, bldc_rate=math.inf,
+               rd_direction=0.0, cd_direction=0.0, servo_offset=0.0, bldc_thrust=0.0, servo_reading=0.0,
+               dryden_w20=0.0, dryden_altitude=10.0, dryden_airspeed=5.0, dryden_drag=0.0)
     for s in normalize(specs):
-        i = INDEX[s["kind"]]
+        name = s["kind"]
+        i = INDEX[name]
         a["on"][i] = 1.0
-        a["lo"][i], a["hi"][i], a["mu"][i], a["sd"][i], a["normal"][i] = _dist(s["magnitude"], s["kind"])
+        a["lo"][i], a["hi"][i], a["mu"][i], a["sd"][i], a["normal"][i] = _dist(s["magnitude"], name)
         a["sign"][i] = SIGNS[s.get("sign", "positive")]
-        prefix = {"servo_delay": "servo", "bldc_delay": "bldc"}.get(s["kind"])
+        prefix = {"servo_delay": "servo", "bldc_delay": "bldc"}.get(name)
         if prefix:
             opt[f"{prefix}_transport"] = float(s["transport_delay"])
             opt[f"{prefix}_rate"] = float(s["rate_limit"])
+        if name == "random_disturbance":
+            opt["rd_direction"] = DIRECTIONS[s["direction"]]
+        elif name == "constant_disturbance":
+            opt["cd_direction"] = DIRECTIONS[s["direction"]]
+        elif name == "servo_error":
+            opt["servo_offset"] = SERVO_ERROR_READINGS[s["reading"]]
+        elif name == "bldc_error":
+            opt["bldc_thrust"] = BLDC_ERROR_ON[s["on"]]
+        elif name == "servo_delay":
+            opt["servo_reading"] = SERVO_DELAY_READINGS[s["reading"]]
+        elif name == "dryden_turbulence":
+            opt.update(dryden_w20=turbulence.INTENSITY_W20[s["intensity"]], dryden_altitude=float(s["altitude"]),
+                       dryden_airspeed=float(s["airspeed"]), dryden_drag=float(s["drag"]))
     return PerturbationSet(**{k: jnp.asarray(v, dtype) for k, v in a.items()},
                            **{k: jnp.asarray(v, dtype) for k, v in opt.items()})
 
 
 def max_delay_steps(specs, dt: float) -> int:
     """Static length of the transport-delay line for these specs."""
-    steps = [round(s.get("transport_delay", 0.0) / dt) for s in normalize(specs)]
-    return int(max(steps, default=0))
+    steps = [0]
+    for s in normalize(specs):
+        steps.append(round(s.get("transport_delay", 0.0) / dt))
+        if s["kind"] == "servo_delay" and s["reading"] == "transport":
+            steps[-1] += round(_dist(s["magnitude"], s["kind"])[1] / dt)
+    return int(max(steps))
 
 
 def draw_key(seed, index):
@@ -173,31 +248,59 @@ def draw_key(seed, index):
     return jax.random.fold_in(jax.random.PRNGKey(seed), index)
 
 
-def _sample(ps: PerturbationSet, i: int, key, shape):
-    """Magnitudes of kind i, signed as its sign option says."""
+def no_quantiles(dtype=jnp.float32):
+    """(K,) NaN: every magnitude drawn at random (see ``sample``)."""
+    return jnp.full(len(NAMES), jnp.nan, dtype)
+
+
+def _sample(ps: PerturbationSet, i: int, key, shape, q=None, signed=True):
+    """Magnitudes of kind i, signed as its sign option says. ``q`` (scalar, NaN: random) fixes
+    the magnitude at that quantile of the kind's distribution (sensitivity analysis)."""
     k1, k2, k3 = jax.random.split(jax.random.fold_in(key, i), 3)
     dt = ps.lo.dtype
     u = jax.random.uniform(k1, shape, dt)
     z = jax.random.normal(k2, shape, dt)
+    if q is not None:
+        qc = jnp.clip(q, 1e-7, 1 - 1e-7)
+        u = jnp.where(jnp.isnan(q), u, jnp.broadcast_to(q, shape).astype(dt))
+        z = jnp.where(jnp.isnan(q), z, jnp.broadcast_to(jax.scipy.special.ndtri(qc), shape).astype(dt))
     mag = jnp.where(ps.normal[i] > 0, ps.mu[i] + ps.sd[i] * z, ps.lo[i] + (ps.hi[i] - ps.lo[i]) * u)
+    if not signed:
+        return mag
     rsign = jnp.where(jax.random.bernoulli(k3, 0.5, shape), 1.0, -1.0).astype(dt)
     return mag * jnp.where(ps.sign[i] == 0, rsign, ps.sign[i])
+
+
+def _horizontal(ps: PerturbationSet, i: int, key, n, random_direction, q):
+    """(n, 2) horizontal disturbance, fraction of g: per axis with signs, or the resultant of the
+    two per-axis magnitudes turned to a random direction (one per row)."""
+    axes = _sample(ps, i, key, (n, 2), q)
+    mag = _sample(ps, i, key, (n, 2), q, signed=False)
+    r = jnp.sqrt(jnp.sum(mag * mag, axis=1))
+    ang = jax.random.uniform(jax.random.fold_in(jax.random.fold_in(key, i), 7), (n,), mag.dtype, 0.0, 2 * jnp.pi)
+    turned = r[:, None] * jnp.stack([jnp.cos(ang), jnp.sin(ang)], axis=1)
+    return jnp.where(random_direction > 0, turned, axes)
 
 
 class Draw(NamedTuple):
     plant: Params  # what the plant is
     nominal: Params  # what the controller believes
     act: ActuatorParams
-    a_const: jnp.ndarray  # (6,) constant disturbance acceleration, m/s^2
-    xi: jnp.ndarray  # (n_dist, 2) random disturbance sequence, fraction of g
+    a_const: jnp.ndarray  # (6,) constant disturbance acceleration, m/s^2 and rad/s^2
+    a_seq: jnp.ndarray  # (n_dist, 3) disturbance acceleration sequence (winds, gusts), inertial, m/s^2
+    M_d: jnp.ndarray  # (3,) external torque on the body, body axes, N m
 
 
-def sample(ps: PerturbationSet, nominal: Params, limits, key, nu: int, dt: float, n_dist: int):
-    """One draw: (Draw, dict of the sampled physical values). ``limits`` = (lo, hi) (nu,)."""
+def sample(ps: PerturbationSet, nominal: Params, limits, key, nu: int, dt: float, n_dist: int, dist_dt=None,
+           q=None):
+    """One draw: (Draw, dict of the sampled physical values). ``limits`` = (lo, hi) (nu,);
+    ``q`` (K,) quantiles of the magnitudes (NaN: random), see ``_sample``."""
     on = lambda name: ps.on[INDEX[name]]  # noqa: E731
-    val = lambda name, shape=(): _sample(ps, INDEX[name], key, shape)  # noqa: E731
     f = nominal.m.dtype
+    q = no_quantiles(f) if q is None else q
+    val = lambda name, shape=(), **kw: _sample(ps, INDEX[name], key, shape, q[INDEX[name]], **kw)  # noqa: E731
     one = jnp.ones((), f)
+    dist_dt = dt if dist_dt is None else dist_dt
 
     d_m = on("mass") * val("mass")
     d_J = on("inertia") * val("inertia")
@@ -211,36 +314,60 @@ def sample(ps: PerturbationSet, nominal: Params, limits, key, nu: int, dt: float
     ctrl = nominal._replace(e=jnp.where(unm > 0, jnp.zeros((), f), nominal.e))
 
     ns = nu - 4
-    tau = jnp.concatenate([jnp.full(4, on("bldc_delay") * val("bldc_delay"), f),
-                           jnp.full(ns, on("servo_delay") * val("servo_delay"), f)])
+    inf = jnp.asarray(jnp.inf, f)
+    sd_on, sd_val = on("servo_delay"), val("servo_delay", signed=False)
+    reading = ps.servo_reading
+    servo_tau = sd_on * jnp.where(reading == 1, sd_val, 0.0)
+    servo_transport = sd_on * (ps.servo_transport + jnp.where(reading == 2, sd_val, 0.0))
+    slew = jnp.where((reading == 0) & (sd_on > 0), (jnp.pi / 3) / jnp.maximum(sd_val, 1e-12), inf)  # rad/s
+    servo_rate = jnp.minimum(jnp.where(sd_on > 0, ps.servo_rate, inf), slew)
+    tau = jnp.concatenate([jnp.full(4, on("bldc_delay") * val("bldc_delay", signed=False), f),
+                           jnp.full(ns, servo_tau, f)])
     delay = jnp.concatenate([
         jnp.full(4, jnp.round(on("bldc_delay") * ps.bldc_transport / dt), f),
-        jnp.full(ns, jnp.round(on("servo_delay") * ps.servo_transport / dt), f)]).astype(jnp.int32)
-    inf = jnp.asarray(jnp.inf, f)
+        jnp.full(ns, jnp.round(servo_transport / dt), f)]).astype(jnp.int32)
     rate = jnp.concatenate([jnp.full(4, jnp.where(on("bldc_delay") > 0, ps.bldc_rate, inf), f),
-                            jnp.full(ns, jnp.where(on("servo_delay") > 0, ps.servo_rate, inf), f)])
-    gain = jnp.concatenate([1 + on("bldc_error") * val("bldc_error", (4,)),
-                            1 + on("servo_error") * val("servo_error", (ns,))])
-    act = ActuatorParams(tau, delay, rate, gain, limits[0], limits[1])
+                            jnp.full(ns, servo_rate, f)])
+    eps_b = on("bldc_error") * val("bldc_error", (4,))
+    gain_b = jnp.where(ps.bldc_thrust > 0, jnp.sqrt(jnp.maximum(1 + eps_b, 0.0)), 1 + eps_b)
+    eps_s = on("servo_error") * val("servo_error", (ns,))
+    gain_s = jnp.where(ps.servo_offset > 0, 1.0, 1 + eps_s)
+    offset_s = jnp.where(ps.servo_offset > 0, eps_s * SERVO_OFFSET_SCALE, 0.0)
+    act = ActuatorParams(tau, delay, rate, jnp.concatenate([gain_b, gain_s]),
+                         jnp.concatenate([jnp.zeros(4, f), offset_s]), limits[0], limits[1])
 
-    xi_c = on("constant_disturbance") * val("constant_disturbance", (2,))
+    xi_c = on("constant_disturbance") * _horizontal(ps, INDEX["constant_disturbance"], key, 1, ps.cd_direction,
+                                                     q[INDEX["constant_disturbance"]])[0]
     a_const = jnp.concatenate([xi_c * nominal.g, jnp.zeros(4, f)])
-    xi = on("random_disturbance") * val("random_disturbance", (n_dist, 2))
+    xi = on("random_disturbance") * _horizontal(ps, INDEX["random_disturbance"], key, n_dist, ps.rd_direction,
+                                                 q[INDEX["random_disturbance"]])
+    a_seq = jnp.concatenate([xi * nominal.g, jnp.zeros((n_dist, 1), f)], axis=1)
+    # Dryden gusts: generated once per draw at the disturbance rate, by a scan of their own.
+    filt = turbulence.make_filter(ps.dryden_w20 * val("dryden_turbulence", signed=False), ps.dryden_altitude,
+                                  ps.dryden_airspeed, dist_dt, f)
+    gust = turbulence.gust_sequence(filt, jax.random.fold_in(key, 1000 + INDEX["dryden_turbulence"]), n_dist)
+    a_seq = a_seq + on("dryden_turbulence") * ps.dryden_drag * gust.astype(f)
+    M_d = on("torque_disturbance") * val("torque_disturbance", (3,))
 
     values = dict(m_plant=plant.m, Jxx_plant=plant.J[0], Jyy_plant=plant.J[1], Jzz_plant=plant.J[2],
                   k_f_plant=plant.k_f, k_m_plant=plant.k_m, J_r_plant=plant.J_r, e_plant=plant.e, e_ctrl=ctrl.e,
                   tau_bldc=tau[0], tau_servo=tau[4], delay_steps_bldc=delay[0], delay_steps_servo=delay[4],
-                  xi_const_x=xi_c[0], xi_const_y=xi_c[1], xi_rand_mean_x=xi[:, 0].mean(), xi_rand_mean_y=xi[:, 1].mean())
-    values.update({f"bldc_gain_{i + 1}": gain[i] for i in range(4)})
-    values.update({f"servo_gain_{i + 1}": gain[4 + i] for i in range(ns)})
-    return Draw(plant, ctrl, act, a_const, xi), values
+                  rate_servo=rate[4], xi_const_x=xi_c[0], xi_const_y=xi_c[1],
+                  xi_rand_mean_x=xi[:, 0].mean(), xi_rand_mean_y=xi[:, 1].mean(),
+                  M_d_x=M_d[0], M_d_y=M_d[1], M_d_z=M_d[2])
+    values.update({f"bldc_gain_{i + 1}": act.gain[i] for i in range(4)})
+    values.update({f"servo_gain_{i + 1}": act.gain[4 + i] for i in range(ns)})
+    values.update({f"servo_offset_{i + 1}": act.offset[4 + i] for i in range(ns)})
+    return Draw(plant, ctrl, act, a_const, a_seq, M_d), values
 
 
 def is_deterministic(specs) -> bool:
     """True when no enabled kind draws anything at random: every draw is then the same run."""
     for s in normalize(specs):
         lo, hi, _, sd, normal = _dist(s["magnitude"], s["kind"])
-        if s["kind"] == "random_disturbance" and not (lo == hi and not normal):
+        if s["kind"] in ("random_disturbance", "dryden_turbulence") and not (lo == hi == 0 and not normal):
+            return False
+        if s.get("direction") == "random":
             return False
         if (normal and sd > 0) or lo != hi or s.get("sign") == "random":
             return False

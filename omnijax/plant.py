@@ -22,10 +22,23 @@ def rotor_momentum(cfg, p: Params, u):
     return p.J_r * (spin[:, None] * axes).sum(axis=0)
 
 
-def gyroscopic_moment(cfg, p: Params, x, u):
-    """Moment of the spinning propellers on the body, -omega_B x h (rotor and servo
-    accelerations neglected)."""
-    return -frames.cross(body_rate(x), rotor_momentum(cfg, p, u))
+def rotor_momentum_rate(cfg, p: Params, u, u_dot):
+    """dh/dt in body axes, sum_n J_r s_n (omega_n' a_n + omega_n a_n'), (3,): rotors speeding
+    up, and rotor axes turning with the servos."""
+    axes = configs.rotor_axes(cfg, u)
+    axes_dot = configs.rotor_axes_rate(cfg, u, u_dot)
+    s = jnp.asarray(configs.SPIN_SIGN, dtype=u.dtype)
+    return p.J_r * ((s * u_dot[0:4])[:, None] * axes + (s * u[0:4])[:, None] * axes_dot).sum(axis=0)
+
+
+def gyroscopic_moment(cfg, p: Params, x, u, u_dot):
+    """The propellers' full reaction on the body, -(omega_B x h + dh/dt) (3,), body axes.
+
+    From the total angular momentum J omega_B + h of body plus rotors (rotor inertia J_r about
+    the spin axis only): d/dt (J omega_B + h) + omega_B x (J omega_B + h) = M_ext. ``u_dot`` holds
+    the rotor accelerations and servo rates (from the actuator model)."""
+    h = rotor_momentum(cfg, p, u)
+    return -(frames.cross(body_rate(x), h) + rotor_momentum_rate(cfg, p, u, u_dot))
 
 
 def accelerations_from_wrench(p: Params, x, wrench_B, a_d=None):
@@ -41,12 +54,30 @@ def accelerations_from_wrench(p: Params, x, wrench_B, a_d=None):
     return acc if a_d is None else acc + a_d
 
 
-def accelerations(cfg, p: Params, x, u, a_d=None, gyroscopic: bool = False):
-    """x_ddot (6,) from actuator values u (eq. dyn, with a_d of eq. dyn disturb)."""
+def accelerations(cfg, p: Params, x, u, a_d=None, u_dot=None):
+    """x_ddot (6,) from actuator values u (eq. dyn, with a_d of eq. dyn disturb); with the
+    propellers' gyroscopic reaction when ``u_dot`` (actuator rates) is given."""
     wr = configs.wrench(cfg, p, u)
-    if gyroscopic:
-        wr = wr.at[3:6].add(gyroscopic_moment(cfg, p, x, u))
+    if u_dot is not None:
+        wr = wr.at[3:6].add(gyroscopic_moment(cfg, p, x, u, u_dot))
     return accelerations_from_wrench(p, x, wr, a_d)
+
+
+def state_derivative_u(cfg, p: Params, Gb, x, u, u_dot, a_d, M_d):
+    """x_dot for actuator values u and rates u_dot at one instant (the rollout's RK4 stages):
+    body wrench G_b v(u) (``Gb`` = G_b of ``p``, precomputed), the propellers' gyroscopic
+    reaction, the external torque M_d (body axes) and the disturbance a_d (eq. dyn disturb)."""
+    wr = Gb @ configs.forward(cfg, u)
+    moment = wr[3:6] + gyroscopic_moment(cfg, p, x, u, u_dot) + M_d
+    return jnp.concatenate([x[6:12], accelerations_from_wrench(p, x, jnp.concatenate([wr[0:3], moment]), a_d)])
+
+
+def rotor_exchange(cfg, p: Params, x, u_before, u_after):
+    """The state after an instantaneous jump of the actuators (no lag): the rotors' momentum
+    changes by dh, so the body's changes by -dh (total angular momentum kept):
+    omega_B <- omega_B - J^{-1} dh, i.e. o_dot <- o_dot - W^{-1} J^{-1} dh. Zero when u is continuous."""
+    dh = rotor_momentum(cfg, p, u_after) - rotor_momentum(cfg, p, u_before)
+    return x.at[9:12].add(-(frames.W_inv(x[3:6]) @ (dh / p.J)))
 
 
 def affine_b(p: Params, x):

@@ -1,10 +1,11 @@
 """One draw's closed loop as a ``lax.scan`` (the hot path), vmapped over draws.
 
 Per control step: reference -> metrics -> controller (nominal model) -> n_sub plant steps
-of [actuators -> body wrench of the true plant -> RK4 with the wrench held]. A draw that
-diverges, reaches theta = +-90 deg or goes non-finite is frozen and flagged; the others in
-its batch are unaffected. Nothing in the step branches on Python values, calls autodiff or
-LAPACK.
+of [delay line -> the actuators' exact solution at the RK4 stage times (values and rates)
+-> RK4 of the true plant with the body wrench, the full gyroscopic reaction, external
+torques and disturbances at each stage]. A draw that diverges, reaches theta = +-90 deg or
+goes non-finite is frozen and flagged; the others in its batch are unaffected. Nothing in the
+step branches on Python values, calls autodiff or LAPACK.
 """
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ import jax.numpy as jnp
 
 from . import actuators, configs, control, frames, metrics, perturbations, plant, trajectories
 from .configs import Configuration
-from .integrate import lag_gain, rk4_step
+from .integrate import rk4_step_inputs, simpson
 from .params import Params
 
 
@@ -32,6 +33,7 @@ class Sim(NamedTuple):
     dist_every: int  # plant steps per update of the random disturbance
     max_delay: int  # length of the transport-delay line, plant steps
     record: bool = False  # also return the time series
+    initial: str = "reference"  # 'reference': start on x_d(0), x_d'(0); 'rest': at x_d(0) with zero velocity
 
     @property
     def dt_c(self):
@@ -67,8 +69,11 @@ class CellInputs(NamedTuple):
     crit: Criteria
 
 
+INITIAL_STATES = ("reference", "rest")
+
+
 def make_sim(config, controller, duration, dt=1e-3, control_dt=None, eval_start=0.0, disturbance_rate_hz=100.0,
-             max_delay=0, record=False) -> Sim:
+             max_delay=0, record=False, initial="reference") -> Sim:
     """Validate rates and build the static Sim."""
     cfg = configs.get_config(config) if isinstance(config, str) else config
     kind = control.get_controller(controller)
@@ -86,9 +91,11 @@ def make_sim(config, controller, duration, dt=1e-3, control_dt=None, eval_start=
         raise ValueError(f"duration = {duration} s is shorter than one control step ({control_dt} s)")
     if not 0 <= eval_start < duration:
         raise ValueError(f"eval_start = {eval_start} s must lie in [0, duration = {duration} s)")
+    if initial not in INITIAL_STATES:
+        raise ValueError(f"initial = {initial!r}: expected one of {list(INITIAL_STATES)}")
     dist_every = max(1, round(1.0 / (disturbance_rate_hz * dt)))
     return Sim(cfg, kind, float(dt), int(n_sub), int(n_steps), int(round(eval_start / control_dt)), int(dist_every),
-               int(max_delay), bool(record))
+               int(max_delay), bool(record), initial)
 
 
 def default_limits(cfg: Configuration, omega_max=1500.0, angle_max_deg=90.0, dtype=jnp.float32):
@@ -109,57 +116,78 @@ def default_criteria(dtype=jnp.float32, settle_pos=0.01, settle_att_deg=0.5, div
 
 
 def disturbance(sim: Sim, draw: perturbations.Draw, j):
-    """a_d (6,) at plant step j (eq. cd): constant part plus xi g, held for ``dist_every`` steps."""
-    xi = draw.xi[jnp.minimum(j // sim.dist_every, sim.n_dist - 1)]
-    return draw.a_const + jnp.concatenate([xi * draw.plant.g, jnp.zeros(4, xi.dtype)])
+    """a_d (6,) at plant step j (eq. cd): constant part plus the sequence (winds, gusts), held for
+    ``dist_every`` steps."""
+    seq = draw.a_seq[jnp.minimum(j // sim.dist_every, sim.n_dist - 1)]
+    return draw.a_const + jnp.concatenate([seq, jnp.zeros(3, seq.dtype)])
+
+
+def gain_scale(kappa, dtype):
+    """(6,) scale of the SMC's robust gain k: kappa (all six) or [kappa_t, kappa_r] (translational,
+    rotational: the paper's vector reading)."""
+    kappa = jnp.asarray(kappa, dtype)
+    if kappa.ndim == 0:
+        return jnp.full(6, kappa)
+    return jnp.concatenate([jnp.full(3, kappa[0]), jnp.full(3, kappa[1])])
 
 
 class Carry(NamedTuple):
     x: jnp.ndarray
     cstate: jnp.ndarray
     act: actuators.ActuatorState
-    u_prev: jnp.ndarray
+    u_prev: jnp.ndarray  # last command (chattering)
+    u_last: jnp.ndarray  # actuator output at the end of the last plant step
+    saturated: jnp.ndarray  # bool: an actuator was clamped during the last control period
     acc: metrics.Acc
     status: jnp.ndarray  # int32
     fail_time: jnp.ndarray
 
 
-def rollout(sim: Sim, cell: CellInputs, kappa, key):
-    """One draw: (metrics dict, sampled values dict[, time series]). ``kappa`` scales the SMC's k."""
+def rollout(sim: Sim, cell: CellInputs, kappa, key, quantiles=None):
+    """One draw: (metrics dict, sampled values dict[, time series]). ``kappa`` (scalar or
+    [kappa_t, kappa_r]) scales the SMC's k; ``quantiles`` (K,) fixes magnitudes (NaN: random)."""
     cfg, nu, f = sim.cfg, sim.cfg.nv, cell.nominal.m.dtype
     dt, dt_c = jnp.asarray(sim.dt, f), jnp.asarray(sim.dt_c, f)
-    draw, sampled = perturbations.sample(cell.pert, cell.nominal, cell.limits, key, nu, sim.dt, sim.n_dist)
-    gains = cell.gains._replace(k=cell.gains.k * kappa) if sim.controller == "smc" else cell.gains
+    draw, sampled = perturbations.sample(cell.pert, cell.nominal, cell.limits, key, nu, sim.dt, sim.n_dist,
+                                         sim.dt * sim.dist_every, quantiles)
+    gains = cell.gains._replace(k=cell.gains.k * gain_scale(kappa, f)) if sim.controller == "smc" else cell.gains
     model = control.control_model(cfg, draw.nominal, gains)
     Gb_true = configs.G_b(cfg, draw.plant)
-    lag = lag_gain(dt, draw.act.tau)  # loop-invariant: exp(-dt/tau) once per draw
     crit = cell.crit
+    ctrl = control.CONTROLLERS[sim.controller]
 
-    xd0, _, _ = trajectories.reference(cell.traj, jnp.zeros((), f))
-    x0 = jnp.concatenate([xd0, jnp.zeros(6, f)])
-    # Actuators start at the hover command of the nominal model at x0.
-    _, u0 = control.step(cfg, sim.controller, model, control.CONTROLLERS[sim.controller].init(model), x0,
-                         (xd0, jnp.zeros(6, f), jnp.zeros(6, f)), dt_c)
-    carry = Carry(x0, control.CONTROLLERS[sim.controller].init(model), actuators.init(u0, sim.max_delay), u0,
-                  metrics.acc_init(nu, f), jnp.int32(metrics.OK), jnp.asarray(jnp.inf, f))
+    ref0 = trajectories.reference(cell.traj, jnp.zeros((), f))
+    if sim.initial == "rest":
+        ref0 = (ref0[0], jnp.zeros(6, f), jnp.zeros(6, f))
+    x0 = jnp.concatenate([ref0[0], ref0[1]])
+    # Actuators start at the command that holds x0 (the nominal model's, on the reference at t = 0).
+    _, u0 = control.step(cfg, sim.controller, model, ctrl.init(model), x0, ref0, dt_c, jnp.bool_(False))
+    act0 = actuators.init(u0, sim.max_delay)
+    u_last0 = actuators.applied(draw.act, u0, jnp.zeros_like(u0))[0]
+    carry = Carry(x0, ctrl.init(model), act0, u0, u_last0, jnp.bool_(False), metrics.acc_init(nu, f),
+                  jnp.int32(metrics.OK), jnp.asarray(jnp.inf, f))
+
+    def f_x(xx, inputs, a_d):
+        u, u_dot = inputs
+        return plant.state_derivative_u(cfg, draw.plant, Gb_true, xx, u, u_dot, a_d, draw.M_d)
 
     def plant_step(state, j):
-        x, act, acc, u_cmd = state
-        act, u, sat = actuators.step(draw.act, act, u_cmd, dt, lag)
-        wrench = Gb_true @ configs.forward(cfg, u)
-        h = plant.rotor_momentum(cfg, draw.plant, u)
+        x, act, acc, u_cmd, u_last, sat_any = state
+        buf, target = actuators.delayed(draw.act, act, u_cmd)
+        seg = actuators.segment(draw.act, act.y, target)
+        (y0, yd0), (yh, ydh), (y1, yd1), y_start = actuators.stages(seg, dt)
+        (u0_, ud0, s0), (uh, udh, sh), (u1, ud1, s1) = (actuators.applied(draw.act, y, yd)
+                                                         for y, yd in ((y0, yd0), (yh, ydh), (y1, yd1)))
+        u_start = actuators.applied(draw.act, y_start, yd0)[0]
+        x = plant.rotor_exchange(cfg, draw.plant, x, u_last, u_start)
         a_d = disturbance(sim, draw, j)
-
-        def f_x(xx):
-            w = frames.W(xx[3:6]) @ xx[9:12]
-            wr = wrench.at[3:6].add(-frames.cross(w, h))
-            return plant.state_derivative(draw.plant, xx, wr, a_d)
-
-        x = rk4_step(f_x, x, dt)
-        acc = acc._replace(power=acc.power + metrics.pcf_integrand(u[0:4]) * dt,
-                           sat_omega=acc.sat_omega + jnp.any(sat[0:4]).astype(f),
+        x = rk4_step_inputs(lambda xx, inp: f_x(xx, inp, a_d), x, dt, (u0_, ud0), (uh, udh), (u1, ud1))
+        sat = s0 | sh | s1
+        acc = metrics.add(acc, power=simpson(metrics.pcf_integrand(u0_[0:4]), metrics.pcf_integrand(uh[0:4]),
+                                             metrics.pcf_integrand(u1[0:4]), dt))
+        acc = acc._replace(sat_omega=acc.sat_omega + jnp.any(sat[0:4]).astype(f),
                            sat_angle=acc.sat_angle + jnp.any(sat[4:]).astype(f), n_plant=acc.n_plant + 1)
-        return (x, act, acc, u_cmd), u
+        return (x, actuators.ActuatorState(y1, buf), acc, u_cmd, u1, sat_any | jnp.any(sat)), u1
 
     def control_step(c: Carry, k):
         t = k.astype(f) * dt_c
@@ -168,16 +196,17 @@ def rollout(sim: Sim, cell: CellInputs, kappa, key):
         e_p = jnp.linalg.norm(c.x[0:3] - ref[0][0:3])
         e_o = jnp.linalg.norm(c.x[3:6] - ref[0][3:6])
         in_win = (k >= sim.eval_start) & alive
-        wf = in_win.astype(f)
+        wf, wa = in_win.astype(f), alive.astype(f)
         out_band = (e_p > crit.settle_pos) | (e_o > crit.settle_att)
-        cstate, u_cmd = control.step(cfg, sim.controller, model, c.cstate, c.x, ref, dt_c)
-        acc = c.acc._replace(
-            pos_sq=c.acc.pos_sq + wf * e_p**2, att_sq=c.acc.att_sq + wf * e_o**2,
-            pos_max=jnp.maximum(c.acc.pos_max, wf * e_p), att_max=jnp.maximum(c.acc.att_max, wf * e_o),
-            n_eval=c.acc.n_eval + wf, last_out=jnp.where(out_band & alive, t + dt_c, c.acc.last_out),
-            tv=c.acc.tv + wf * jnp.abs(u_cmd - c.u_prev))
-        (x, act, acc, _), u_app = jax.lax.scan(plant_step, (c.x, c.act, acc, u_cmd),
-                                               k * sim.n_sub + jnp.arange(sim.n_sub))
+        cstate, u_cmd = control.step(cfg, sim.controller, model, c.cstate, c.x, ref, dt_c, c.saturated)
+        acc = metrics.add(metrics.fold(c.acc, k % metrics.BLOCK == 0), pos_sq=wf * e_p**2, att_sq=wf * e_o**2,
+                          pos_sq_all=wa * e_p**2, att_sq_all=wa * e_o**2, tv=wf * jnp.abs(u_cmd - c.u_prev))
+        acc = acc._replace(
+            pos_max=jnp.maximum(acc.pos_max, wf * e_p), att_max=jnp.maximum(acc.att_max, wf * e_o),
+            n_eval=acc.n_eval + wf, n_all=acc.n_all + wa,
+            last_out=jnp.where(out_band & alive, t + dt_c, acc.last_out))
+        (x, act, acc, _, u_last, sat), u_app = jax.lax.scan(
+            plant_step, (c.x, c.act, acc, u_cmd, c.u_last, jnp.bool_(False)), k * sim.n_sub + jnp.arange(sim.n_sub))
         # Failure checks on the new state; a failed draw keeps its last good state and metrics.
         err_p = jnp.linalg.norm(x[0:3] - ref[0][0:3])
         err_o = jnp.linalg.norm(x[3:6] - ref[0][3:6])
@@ -188,15 +217,17 @@ def rollout(sim: Sim, cell: CellInputs, kappa, key):
                            jnp.where(diverged, metrics.DIVERGED, metrics.OK))).astype(jnp.int32)
         status = jnp.where(alive, status, c.status)
         keep = alive & (status == metrics.OK)
-        kept = jax.tree.map(lambda a, b: jnp.where(keep, a, b), (x, cstate, act, u_cmd, acc), tuple(c[:5]))
+        new = (x, cstate, act, u_cmd, u_last, sat, acc)
+        kept = jax.tree.map(lambda a, b: jnp.where(keep, a, b), new, tuple(c[:7]))
         nxt = Carry(*kept, status, jnp.where(alive & (status != metrics.OK), t + dt_c, c.fail_time))
         series = (t, c.x, ref[0], u_cmd, u_app[-1]) if sim.record else None
         return nxt, series
 
     final, series = jax.lax.scan(control_step, carry, jnp.arange(sim.n_steps))
     window = (sim.n_steps - sim.eval_start) * sim.dt_c
-    out = metrics.finish(final.acc, cell.nominal, sim.duration, window)
-    out.update(status=final.status, fail_time=final.fail_time, kappa=jnp.asarray(kappa, f))
+    out = metrics.finish(final.acc, cell.nominal, sim.duration, window, final.status, final.fail_time)
+    kap = jnp.asarray(kappa, f)
+    out.update(status=final.status, **({"kappa": kap} if kap.ndim == 0 else {"kappa_t": kap[0], "kappa_r": kap[1]}))
     if sim.record:
         return out, sampled, series
     return out, sampled

@@ -45,13 +45,14 @@ def make_cell(sim: Sim, maneuver="m3", params: dict | Params | None = None, gain
 def _chunk_fn(sim: Sim, devices: tuple) -> Callable:
     """jit(shard_map(vmap(rollout))) for one static Sim over ``devices``."""
 
-    def per_device(cell, kappas, idx, seed):
+    def per_device(cell, kappas, idx, seed, quantiles):
         TRACES["count"] += 1
         keys = jax.vmap(lambda i: perturbations.draw_key(seed, i))(idx)
-        return jax.vmap(lambda k, key: rollout(sim, cell, k, key))(kappas, keys)
+        return jax.vmap(lambda k, key, q: rollout(sim, cell, k, key, q))(kappas, keys, quantiles)
 
     mesh = Mesh(np.array(devices), ("d",))
-    fn = jax.shard_map(per_device, mesh=mesh, in_specs=(P(), P("d"), P("d"), P()), out_specs=P("d"), check_vma=False)
+    fn = jax.shard_map(per_device, mesh=mesh, in_specs=(P(), P("d"), P("d"), P(), P("d")), out_specs=P("d"),
+                       check_vma=False)
     return jax.jit(fn)
 
 
@@ -61,17 +62,22 @@ def local_devices(n: int | None = None) -> tuple:
 
 
 def run_draws(sim: Sim, cell: CellInputs, seed: int, draws, kappa=1.0, chunk: int = 1024, devices=None,
-              on_chunk: Callable | None = None) -> dict:
+              on_chunk: Callable | None = None, quantiles=None) -> dict:
     """Run draws (global indices) of one cell; returns {column: np.ndarray} with one entry per draw.
 
-    ``kappa`` is a scalar or one value per draw; ``chunk`` is rounded up to a multiple of the
-    device count; ``on_chunk(done, total)`` is called after each chunk (progress)."""
+    ``kappa`` is a scalar, one value per draw (n,), or [kappa_t, kappa_r] per draw (n, 2);
+    ``quantiles`` (n, K) fixes each kind's magnitude at that quantile (NaN: random; K =
+    len(perturbations.NAMES)); ``chunk`` is rounded up to a multiple of the device count;
+    ``on_chunk(done, total)`` is called after each chunk (progress)."""
     devices = local_devices() if devices is None else tuple(devices)
     draws = np.asarray(draws, dtype=np.int64)
     n = len(draws)
     if n == 0:
         raise ValueError("no draws to run")
-    kappas = np.broadcast_to(np.asarray(kappa, dtype=np.float64), (n,))
+    kappa = np.asarray(kappa, dtype=np.float64)
+    kappas = np.broadcast_to(kappa, (n, 2) if kappa.ndim == 2 else (n,))
+    K = len(perturbations.NAMES)
+    quantiles = np.full((n, K), np.nan) if quantiles is None else np.broadcast_to(np.asarray(quantiles, float), (n, K))
     nd = len(devices)
     size = -(-min(chunk, n) // nd) * nd
     fn = _chunk_fn(sim, devices)
@@ -80,11 +86,13 @@ def run_draws(sim: Sim, cell: CellInputs, seed: int, draws, kappa=1.0, chunk: in
     for start in range(0, n, size):
         idx = draws[start:start + size]
         kap = kappas[start:start + size]
+        qs = quantiles[start:start + size]
         pad = size - len(idx)
         if pad:
             idx = np.concatenate([idx, np.repeat(idx[-1:], pad)])
-            kap = np.concatenate([kap, np.repeat(kap[-1:], pad)])
-        out = fn(cell, jnp.asarray(kap, f), jnp.asarray(idx, jnp.uint32), jnp.uint32(seed))
+            kap = np.concatenate([kap, np.repeat(kap[-1:], pad, axis=0)])
+            qs = np.concatenate([qs, np.repeat(qs[-1:], pad, axis=0)])
+        out = fn(cell, jnp.asarray(kap, f), jnp.asarray(idx, jnp.uint32), jnp.uint32(seed), jnp.asarray(qs, f))
         out = jax.tree.map(lambda a: np.asarray(a)[: size - pad], out)
         parts.append(out)
         if on_chunk is not None:

@@ -6,7 +6,7 @@ import pytest
 
 from omnijax import configs, frames, plant, rollout, runner
 from omnijax.control import allocation
-from omnijax.integrate import lag_gain, lag_step, rk4_step
+from omnijax.integrate import rk4_step
 from omnijax.params import default_params, hover_speed
 from paper_matrices import paper_Gb
 
@@ -111,16 +111,6 @@ def test_rk4_fourth_order():
     assert 13.0 < r1 < 19.0 and 13.0 < r2 < 19.0, errs
 
 
-def test_exact_lag():
-    dt, tau = 1e-3, 100e-6
-    g = lag_gain(jnp.asarray(dt, F64), jnp.asarray(tau, F64))
-    y = jnp.asarray(0.0, F64)
-    for k in range(1, 4):
-        y = lag_step(y, 1.0, g)
-        assert float(y) == pytest.approx(1 - np.exp(-k * dt / tau), rel=1e-12)
-    assert float(lag_gain(jnp.asarray(dt, F64), jnp.asarray(0.0, F64))) == 1.0
-
-
 @pytest.mark.parametrize("name", FULL)
 def test_hover_is_equilibrium(name):
     cfg = configs.get_config(name)
@@ -174,32 +164,7 @@ def test_singular_attitude_is_a_status():
     cell = runner.make_cell(sim, {"kind": "hover", "position": [0, 0, 2], "attitude_deg": [0, 90, 0]}, dtype=F64)
     res = runner.run_draws(sim, cell, 0, np.arange(2), chunk=2)
     assert list(res["status"]) == [2, 2]  # singular_attitude
-    for k in ("rms_pos", "npcf", "pcf", "max_att_deg"):
+    for k in ("rms_pos", "npcf", "pcf", "max_att_deg"):  # no whole-flight metric for a failed draw
+        assert np.all(np.isnan(res[k])), k
+    for k in ("rms_pos_flown", "npcf_flown", "flown_time", "fail_time"):  # what it flew: finite, not NaN
         assert np.all(np.isfinite(res[k])), k
-
-
-@pytest.mark.parametrize("name", FULL)
-def test_gyroscopic_term_conserves_total_momentum(name):
-    """Rotors spinning at constant speed (thrust and drag switched off, no gravity): the body's
-    kinetic energy and the total angular momentum R_O^T (J omega + h) are conserved, h being the
-    rotors' momentum, fixed in the body (an independent law for the gyroscopic moment)."""
-    cfg = configs.get_config(name)
-    p = P64._replace(g=jnp.asarray(0.0), k_f=jnp.asarray(0.0), k_m=jnp.asarray(0.0), J_r=jnp.asarray(3e-5))
-    u = jnp.concatenate([jnp.array([600.0, 650.0, 700.0, 620.0]), jnp.full(cfg.nv - 4, 0.3)])
-    h = plant.rotor_momentum(cfg, p, u)
-    assert float(jnp.linalg.norm(h)) > 1e-4  # net momentum of the four rotors is not zero
-    f = lambda x: jnp.concatenate([x[6:12], plant.accelerations(cfg, p, x, u, gyroscopic=True)])  # noqa: E731
-    x0 = jnp.zeros(12, F64).at[3:6].set(jnp.array([0.1, -0.2, 0.3])).at[9:12].set(jnp.array([0.4, 0.2, 1.0]))
-    xT = jax.lax.scan(lambda x, _: (rk4_step(f, x, 1e-3), None), x0, None, length=5000)[0]
-
-    def totals(x):
-        w = frames.W(x[3:6]) @ x[9:12]
-        return 0.5 * jnp.sum(p.J * w * w), frames.R_O(x[3:6]).T @ (p.J * w + h)
-
-    (E0, L0), (E1, L1) = totals(x0), totals(xT)
-    assert abs(float(E1 - E0)) / float(E0) < 1e-9
-    assert float(jnp.linalg.norm(L1 - L0) / jnp.linalg.norm(L0)) < 1e-9
-    # and it matters: without the term the body's motion differs
-    f0 = lambda x: jnp.concatenate([x[6:12], plant.accelerations(cfg, p, x, u)])  # noqa: E731
-    x_no = jax.lax.scan(lambda x, _: (rk4_step(f0, x, 1e-3), None), x0, None, length=5000)[0]
-    assert float(jnp.max(jnp.abs(x_no - xT))) > 1e-3

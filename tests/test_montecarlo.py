@@ -63,11 +63,11 @@ def test_seed_changes_random_draws_only():
 
 # For each kind alone: the Draw fields it may change (everything else must equal the nominal draw).
 EXPECT = {
-    "random_disturbance": {"xi"},
+    "random_disturbance": {"a_seq"},
     "constant_disturbance": {"a_const"},
     "servo_error": {"act.gain"},
     "bldc_error": {"act.gain"},
-    "servo_delay": {"act.tau"},
+    "servo_delay": {"act.rate"},  # default reading: a slew-rate limit
     "bldc_delay": {"act.tau"},
     "mass": {"plant.m"},
     "prop_coeffs": {"plant.k_f", "plant.k_m"},
@@ -75,6 +75,8 @@ EXPECT = {
     "gyroscopic": {"plant.J_r"},
     "unmodeled_eccentricity": {"nominal.e"},
     "eccentricity_error": {"plant.e"},
+    "torque_disturbance": {"M_d"},
+    "dryden_turbulence": {"a_seq"},
 }
 
 
@@ -82,7 +84,7 @@ def flat_draw(d):
     out = {}
     for name, part in (("plant", d.plant), ("nominal", d.nominal), ("act", d.act)):
         out.update({f"{name}.{k}": np.asarray(v) for k, v in part._asdict().items()})
-    out["a_const"], out["xi"] = np.asarray(d.a_const), np.asarray(d.xi)
+    out["a_const"], out["a_seq"], out["M_d"] = np.asarray(d.a_const), np.asarray(d.a_seq), np.asarray(d.M_d)
     return out
 
 
@@ -121,10 +123,11 @@ def test_random_disturbance_range_mean_and_rate():
     sim = rollout.make_sim("hedral", "smc", duration=20.0, dt=1e-3, disturbance_rate_hz=100.0)
     assert sim.dist_every == 10 and sim.n_dist == 2000
     nominal = default_params(F64)
-    ps = perturbations.build(["random_disturbance"], F64)
+    ps = perturbations.build([{"kind": "random_disturbance", "direction": "axes"}], F64)
     d, _ = perturbations.sample(ps, nominal, rollout.default_limits(sim.cfg, dtype=F64), perturbations.draw_key(0, 1),
                                 8, sim.dt, sim.n_dist)
-    xi = np.asarray(d.xi)
+    assert np.all(np.asarray(d.a_seq)[:, 2] == 0)
+    xi = np.asarray(d.a_seq)[:, :2] / 9.81
     assert xi.min() >= 0.0353 and xi.max() <= 0.0707
     assert abs(xi.mean() - (0.0353 + 0.0707) / 2) < 1e-3  # uniform: mean of 4000 values, std 7e-5 * ...
     resultant = np.hypot(xi[:, 0], xi[:, 1])
@@ -147,7 +150,10 @@ def test_diverged_draw_is_flagged_and_others_untouched():
     kap[2] = -200.0  # a destabilising gain for draw 2 only
     bad = runner.run_draws(sim, cell, 0, draws, kappa=kap, chunk=6)
     assert bad["status"][2] != 0 and np.isfinite(bad["fail_time"][2])
-    assert np.all(np.isfinite(bad["rms_pos"]))
+    # honest rows: the failed draw has no whole-flight metric, only what it flew
+    assert np.isnan(bad["rms_pos"][2]) and np.isnan(bad["npcf"][2]) and np.isfinite(bad["rms_pos_flown"][2])
+    assert bad["flown_time"][2] == pytest.approx(bad["fail_time"][2])
+    assert np.all(np.isfinite(np.delete(bad["rms_pos"], 2))) and np.all(np.isnan(np.delete(bad["fail_time"], 2)))
     for k in good:
         if k != "kappa":
             np.testing.assert_array_equal(np.delete(bad[k], 2), np.delete(good[k], 2), err_msg=k)

@@ -1,7 +1,8 @@
 """Controllers: one interface, two feedback laws, one allocation.
 
 Each controller module provides ``init(model) -> cstate`` and
-``wrench(model, cstate, x, ref, dt_c) -> (cstate, body wrench (6,))``; the allocation
+``wrench(model, cstate, x, ref, dt_c, saturated) -> (cstate, body wrench (6,))`` (``saturated``:
+an actuator was clamped during the last control period, for anti-windup); the allocation
 v = G_b^+ wrench and the inverse map v -> u are shared (``step``)."""
 from __future__ import annotations
 
@@ -50,6 +51,8 @@ def make_gains(kind: str, overrides: dict | None = None, dtype=jnp.float32, robu
         a = np.broadcast_to(a, (6,)).copy() if a.ndim == 0 else a
         if a.shape != (6,) or not np.all(np.isfinite(a)):
             raise ValueError(f"{kind} gain {name!r} must be a finite number or 6 numbers, got {raw!r}")
+        if name in getattr(mod, "SWITCHES", ()) and not np.all((a == 0) | (a == 1)):
+            raise ValueError(f"{kind} gain {name!r} is a switch: true/false or 1/0 per channel, got {raw!r}")
         if name in mod.POSITIVE and not np.all(a > 0):
             raise ValueError(f"{kind} gain {name!r} must be positive, got {a.tolist()}")
         if not np.all(a >= 0):
@@ -66,9 +69,9 @@ def control_model(cfg, nominal: Params, gains) -> ControlModel:
     return ControlModel(nominal, allocation.pinv_rows(Gb, scale=nominal.k_f), gains)
 
 
-def step(cfg, kind: str, model: ControlModel, cstate, x, ref, dt_c):
+def step(cfg, kind: str, model: ControlModel, cstate, x, ref, dt_c, saturated=False):
     """One control update: (cstate, u_cmd). u = inverse(G_b^+ w_b)."""
-    cstate, wb = CONTROLLERS[kind].wrench(model, cstate, x, ref, dt_c)
+    cstate, wb = CONTROLLERS[kind].wrench(model, cstate, x, ref, dt_c, jnp.asarray(saturated))
     return cstate, configs.inverse(cfg, model.Gb_pinv @ wb)
 
 
@@ -87,8 +90,8 @@ class Controller:
     def init(self):
         return CONTROLLERS[self.kind].init(self.model)
 
-    def step(self, cstate, x, ref):
-        return step(self.cfg, self.kind, self.model, cstate, x, ref, self.dt_c)
+    def step(self, cstate, x, ref, saturated=False):
+        return step(self.cfg, self.kind, self.model, cstate, x, ref, self.dt_c, saturated)
 
 
 def make_controller(kind, cfg, nominal=None, gains=None, robust=True, dt_c=1e-3) -> Controller:

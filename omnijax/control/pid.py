@@ -4,6 +4,11 @@ q^I = k_P (x_d - x) + k_D (x_d' - x') + k_I int (x_d - x) dt   (eq. pid);
 q^B = [R_O q_1; W q_2]   (eqs. trans q 1, trans q 2);  w_b = q^B - c_gc  (eq. w Gv);
 v = G_b^T (G_b G_b^T)^{-1} w_b  (eq. psudo2).
 
+Anti-windup (not in the paper): conditional integration. While an actuator was clamped during
+the last control period, a channel's integral stops growing in the direction of its error
+(it may still unwind), so a saturated climb or a strong wind does not charge the integral
+that later overshoots. ``anti_windup = 0`` gives the paper's plain integral.
+
 Eq. (trans q 2) prints the y' column as R_y R_x e_2; the y' axis in body coordinates is
 R_x R_y e_2 (the middle column of W, eq. omegaxyz), which is what is used here.
 """
@@ -18,11 +23,13 @@ class PIDGains(NamedTuple):
     kP: jnp.ndarray  # (6,) N/m and N m/rad
     kD: jnp.ndarray  # (6,) N s/m and N m s/rad
     kI: jnp.ndarray  # (6,) N/(m s) and N m/(rad s)
+    anti_windup: jnp.ndarray  # (6,) 1: conditional integration while saturated, 0: plain integral
 
 
 DEFAULT_GAINS = dict(kP=(36.0, 36.0, 36.0, 4.0, 4.0, 6.0), kD=(12.0, 12.0, 12.0, 0.4, 0.4, 0.6),
-                     kI=(10.0, 10.0, 10.0, 4.0, 4.0, 6.0))
+                     kI=(10.0, 10.0, 10.0, 4.0, 4.0, 6.0), anti_windup=1.0)
 POSITIVE = ("kP", "kD")
+SWITCHES = ("anti_windup",)
 
 
 def init(model):
@@ -30,12 +37,13 @@ def init(model):
     return jnp.zeros(6, dtype=model.nominal.m.dtype)
 
 
-def wrench(model, integral, x, ref, dt_c):
+def wrench(model, integral, x, ref, dt_c, saturated=False):
     """Body wrench demanded by the PID-based controller (G_b v = w_b)."""
     g, p = model.gains, model.nominal
     xd, xd_dot, _ = ref
     err = xd - x[0:6]
-    integral = integral + err * dt_c
+    winding = saturated & (g.anti_windup > 0) & (err * integral > 0)
+    integral = integral + jnp.where(winding, 0.0, err * dt_c)
     q = g.kP * err + g.kD * (xd_dot - x[6:12]) + g.kI * integral
     o = x[3:6]
     R = frames.R_O(o)

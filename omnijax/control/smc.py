@@ -30,7 +30,7 @@ def commanded_acceleration(g: SMCGains, x, ref):
     return xd_ddot + g.lam * (xd_dot - x[6:12]) - g.k * jnp.tanh(g.sigma * s)
 
 
-def wrench(model, cstate, x, ref, dt_c):
+def wrench(model, cstate, x, ref, dt_c, saturated=False):
     """Body wrench demanded by the SMC, T^{-1}(w)."""
     return cstate, plant.inverse_dynamics(model.nominal, x, commanded_acceleration(model.gains, x, ref))
 
