@@ -1,10 +1,12 @@
 """Closed-loop comparison: the same SMC (robust term off, k = 0, as the paper's Simscape
 check) flies maneuver 3 on the MuJoCo multibody model and on omnijax's own plant.
 
-Both runs: initial state = reference pose at t = 0 with zero velocity, the controller at
+Both runs: initial state = reference pose and velocity at t = 0 (``INITIAL``, as omnijax's
+rollout; 'rest' starts with zero velocity), the controller at
 every 1 ms step, its output held over the step (zero-order hold), RK4 at 1 ms, float64.
 
     python -m omnijax.verify.compare --config hedral --duration 30 --out results/mujoco
+    python -m omnijax.verify.compare --gyroscopic --config all      # spinning rotors, 10 s (omnijax.verify.gyroscopic)
 """
 from __future__ import annotations
 
@@ -49,9 +51,17 @@ def _ref_fn():
     return reference_fn("m3")
 
 
-def _initial_state(ref_fn):
-    xd, _, _ = ref_fn(0.0)
-    return np.concatenate([np.asarray(xd, dtype=np.float64), np.zeros(6)])
+INITIAL = "reference"  # as omnijax.rollout's default: on x_d(0), x_d'(0); 'rest': zero velocity
+
+
+def _initial_state(ref_fn, initial=None):
+    """x0 at the reference pose of t = 0, with the reference velocity ('reference') or at rest."""
+    initial = INITIAL if initial is None else initial
+    if initial not in ("reference", "rest"):
+        raise ValueError(f"initial = {initial!r}: expected 'reference' or 'rest'")
+    xd, xd_dot, _ = ref_fn(0.0)
+    v0 = np.asarray(xd_dot, dtype=np.float64) if initial == "reference" else np.zeros(6)
+    return np.concatenate([np.asarray(xd, dtype=np.float64), v0])
 
 
 def _controller(cfg, params):
@@ -227,15 +237,28 @@ def plot(c: Comparison, path: str) -> str:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--config", default="hedral", help="hedral, tilt, tilt_hedral or all")
-    ap.add_argument("--duration", type=float, default=30.0)
+    ap.add_argument("--duration", type=float, default=None, help="s (default 30; --gyroscopic: 10)")
     ap.add_argument("--dt", type=float, default=1e-3)
     ap.add_argument("--out", default="results/mujoco")
     ap.add_argument("--omnijax-side", default="auto", choices=("auto", "rollout"),
                     help="auto: omnijax.simulate (fallback: own rollout on omnijax.plant)")
-    ap.add_argument("--pos-tol", type=float, default=0.01)
-    ap.add_argument("--att-tol", type=float, default=0.5)
+    ap.add_argument("--pos-tol", type=float, default=None, help="m (default 0.01; --gyroscopic: 1e-9)")
+    ap.add_argument("--att-tol", type=float, default=None, help="deg (default 0.5; --gyroscopic: 1e-6)")
+    g = ap.add_argument_group("gyroscopic check (spinning rotors, moving servos, actuator lag)")
+    g.add_argument("--gyroscopic", action="store_true",
+                   help="MuJoCo with spinning propellers and moving servo hinges vs omnijax's plant with "
+                        "-(omega x h + dh/dt), and with -omega x h only; prints a table (default duration 10 s)")
+    g.add_argument("--tau", type=float, default=None, help="lag of servos and BLDCs, s (default 0.02)")
+    g.add_argument("--k0", action="store_true", help="SMC with k = 0 instead of its robust gain")
+    g.add_argument("--refine", action="store_true",
+                   help="also the tolerance study: both engines at dt and dt/4 (about 5x longer)")
     a = ap.parse_args(argv)
     names = list(mujoco_model.HINGES) if a.config == "all" else [a.config]
+    if a.gyroscopic:
+        return _main_gyroscopic(a, names)
+    a.duration = 30.0 if a.duration is None else a.duration
+    a.pos_tol = 0.01 if a.pos_tol is None else a.pos_tol
+    a.att_tol = 0.5 if a.att_tol is None else a.att_tol
     ok = True
     for name in names:
         c = compare(name, a.duration, a.dt, omnijax_side=a.omnijax_side)
@@ -248,6 +271,31 @@ def main(argv=None):
               f"{c.max_att_deg:.3e} deg, max relative input difference {c.max_input_rel:.3e} over "
               f"{a.duration:g} s [{'PASS' if passed else 'FAIL'}]; omnijax side: {c.omnijax_source} "
               f"({c.seconds['omnijax']:.1f} s), MuJoCo ({c.seconds['mujoco']:.1f} s); figure {png}")
+    return 0 if ok else 1
+
+
+def _main_gyroscopic(a, names) -> int:
+    from . import gyroscopic
+
+    duration = 10.0 if a.duration is None else a.duration
+    pos_tol = gyroscopic.POS_TOL if a.pos_tol is None else a.pos_tol
+    att_tol = gyroscopic.ATT_TOL if a.att_tol is None else a.att_tol
+    tau = gyroscopic.TAU if a.tau is None else a.tau
+    robust = not a.k0
+    rows = {}
+    for name in names:
+        res = gyroscopic.compare(name, duration, a.dt, tau, robust, gyros=("full", "no_dh"))
+        rows[res["full"].config] = res
+        if a.refine:
+            st = gyroscopic.tolerance_study(name, duration, a.dt, tau, robust)
+            print(f"{name}: step error at dt = {a.dt:g} s vs dt/4: MuJoCo {st['mujoco_step_error'][0]:.2e} m "
+                  f"{st['mujoco_step_error'][1]:.2e} deg, omnijax {st['omnijax_step_error'][0]:.2e} m "
+                  f"{st['omnijax_step_error'][1]:.2e} deg; engines at dt/4: {st['engines_at_dt_fine'][0]:.2e} m "
+                  f"{st['engines_at_dt_fine'][1]:.2e} deg")
+    print(f"{duration:g} s of maneuver 3, SMC ({'robust gain' if robust else 'k = 0'}), lag tau = {tau * 1e3:g} ms "
+          f"on servos and BLDCs, RK4 at {a.dt * 1e3:g} ms; MuJoCo: spinning rotors (J_r) and moving servos")
+    ok = gyroscopic.print_table(rows, pos_tol, att_tol)
+    print("PASS" if ok else "FAIL")
     return 0 if ok else 1
 
 

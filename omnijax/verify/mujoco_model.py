@@ -37,6 +37,12 @@ Model
   equality constraint would transmit only a fraction d < 0.9999 of the hinge torque.
 * Gravity [0, 0, -g]; timestep 1 ms; RK4; no contacts, no damping, no friction.
 
+Spinning rotors (``build_mjcf(..., spinning_rotors=True)``, ``SpinningRotorPlant``): each
+servo carrier gets a propeller body of inertia J_r about its axis on a spin hinge, the servo
+hinges move, and the joint trajectories follow the actuator lag exactly (joint torques from a
+KKT solve at every RK4 stage; see ``SpinningRotorPlant``), so MuJoCo's own multibody dynamics
+produces the propellers' whole reaction on the body. Used by ``omnijax.verify.gyroscopic``.
+
 State conversion. x12 = [X, Y, Z, phi, theta, psi, rates]; R_O = Rx(phi) Ry(theta) Rz(psi)
 maps inertial -> body and MuJoCo's xmat maps body -> world, so xmat = R_O^T and the body
 quaternion is q_z(psi) q_y(theta) q_x(phi) (active, w-first). The free joint's qvel[0:3]
@@ -89,12 +95,27 @@ def _pvals(params) -> dict:
 
 
 def build_mjcf(cfg, params, *, timestep: float = 1e-3, rotor_mass: float = 1e-12,
-               rotor_inertia: float = 1e-14, armature: float = 1e4) -> str:
-    """MJCF text of configuration ``cfg`` ('hedral', 'tilt', 'tilt_hedral' or a Configuration)."""
+               rotor_inertia: float = 1e-14, armature: float = 1e4, spinning_rotors: bool = False,
+               spin_inertia: float | None = None, spin_armature: float = 0.0) -> str:
+    """MJCF text of configuration ``cfg`` ('hedral', 'tilt', 'tilt_hedral' or a Configuration).
+
+    ``spinning_rotors``: below each servo carrier ``rotor{n}`` a propeller body ``prop{n}`` on a
+    hinge ``spin{n}`` about the rotor axis (local z), inertia ``spin_inertia`` (default
+    params.J_r) about it, holding the thrust site (see ``SpinningRotorPlant``). MJCF requires
+    A + B >= C, so the file gives the thin-disc inertia (J_r/2, J_r/2, J_r);
+    ``SpinningRotorPlant`` then sets the transverse entries in the compiled model."""
     name = config_name(cfg)
     p = _pvals(params)
+    if spinning_rotors:
+        j_spin = float(np.asarray(params.J_r if spin_inertia is None else spin_inertia, dtype=np.float64))
+        if not j_spin > 0:
+            raise ValueError(f"spinning rotors need a positive spin inertia, got {j_spin!r}")
+        prop_inertial = (f'<inertial pos="0 0 0" mass="{_f(rotor_mass)}" '
+                         f'diaginertia="{_f(j_spin / 2)} {_f(j_spin / 2)} {_f(j_spin)}"/>')
     l, e = float(p["l"]), float(p["e"])
-    ratio = float(p["k_m"] / p["k_f"])
+    if float(p["k_f"]) == 0.0 and float(p["k_m"]) != 0.0:
+        raise ValueError("k_f = 0 with k_m != 0 cannot be modelled (the drag torque is k_m/k_f times the thrust ctrl)")
+    ratio = float(p["k_m"] / p["k_f"]) if float(p["k_f"]) != 0.0 else 0.0
     J = p["J"]
     rotor_inertial = (f'<inertial pos="0 0 0" mass="{_f(rotor_mass)}" '
                       f'diaginertia="{_f(rotor_inertia)} {_f(rotor_inertia)} {_f(rotor_inertia)}"/>')
@@ -110,7 +131,15 @@ def build_mjcf(cfg, params, *, timestep: float = 1e-3, rotor_mass: float = 1e-12
                 f'<body name="{bname}" pos="{bpos}">'
                 f'<joint name="{ang}{n + 1}" type="hinge" axis="{_AXIS[axis]}" armature="{_f(armature)}" '
                 f'damping="0" frictionloss="0" limited="false"/>{rotor_inertial}'
-                + (f'<site name="thrust{n + 1}" pos="0 0 0"/>' if last else "")
+                + (f'<site name="thrust{n + 1}" pos="0 0 0"/>' if last and not spinning_rotors else "")
+            )
+            close_tags.append("</body>")
+        if spinning_rotors:
+            open_tags.append(
+                f'<body name="prop{n + 1}" pos="0 0 0">'
+                f'<joint name="spin{n + 1}" type="hinge" axis="0 0 1" armature="{_f(spin_armature)}" '
+                f'damping="0" frictionloss="0" limited="false"/>{prop_inertial}'
+                f'<site name="thrust{n + 1}" pos="0 0 0"/>'
             )
             close_tags.append("</body>")
         bodies.append("".join(open_tags) + "".join(close_tags))
@@ -227,7 +256,7 @@ class MujocoPlant:
     k_f: float
 
     @classmethod
-    def create(cls, cfg, params, **kw) -> "MujocoPlant":
+    def create(cls, cfg, params, **kw) -> MujocoPlant:
         name = config_name(cfg)
         model = build_model(name, params, **kw)
         return cls(name, model, mujoco.MjData(model), float(np.asarray(params.k_f)))
@@ -313,3 +342,260 @@ class MujocoPlant:
         Rb = self.data.body("body").xmat.reshape(3, 3)
         x0 = self.data.body("body").xpos
         return np.stack([(self.data.site(f"thrust{n + 1}").xpos - x0) @ Rb for n in range(4)])
+
+
+# ---------------------------------------------------------------------------------------
+# Spinning rotors and moving servos (the gyroscopic reaction computed by MuJoCo)
+
+SPIN_SIGN = tuple(-s for s in DRAG_SIGN)  # rotor n spins about +s_n z_n: its drag torque opposes the spin
+
+
+class LagSegment:
+    """The exact first-order lag over one control period: command ``u_c`` held from ``t0``,
+    output y(t) = u_c + (y0 - u_c) exp(-(t - t0)/tau), per channel."""
+
+    def __init__(self, t0, u_c, y0, tau):
+        self.t0 = float(t0)
+        self.u_c = np.asarray(u_c, dtype=np.float64)
+        self.dy = np.asarray(y0, dtype=np.float64) - self.u_c
+        self.tau = np.broadcast_to(np.asarray(tau, dtype=np.float64), self.u_c.shape)
+        if not np.all(self.tau > 0):
+            raise ValueError(f"the lag time constants must be positive (finite rates), got {self.tau.tolist()}")
+
+    def at(self, t):
+        """(y, y', y'') at time t."""
+        ex = np.exp(-(t - self.t0) / self.tau)
+        y = self.u_c + self.dy * ex
+        return y, -self.dy / self.tau * ex, self.dy / self.tau**2 * ex
+
+
+class FrozenInput:
+    """A prescription with given (y, y', y'') at every time (open-loop checks at one instant)."""
+
+    def __init__(self, y, yd, ydd=None):
+        self.y, self.yd = np.asarray(y, dtype=np.float64), np.asarray(yd, dtype=np.float64)
+        self.ydd = np.zeros_like(self.y) if ydd is None else np.asarray(ydd, dtype=np.float64)
+
+    def at(self, t):
+        return self.y, self.yd, self.ydd
+
+
+def _full_inertia_into(m, d, M) -> np.ndarray:
+    """Dense mass matrix into M (nv, nv)."""
+    try:
+        mujoco.mj_fullM(m, d, M)  # MuJoCo >= 3.3: (m, d, dst)
+    except TypeError:  # pragma: no cover - older bindings: (m, dst, qM)
+        mujoco.mj_fullM(m, M, d.qM)
+    return M
+
+
+@dataclass
+class SpinningRotorPlant(MujocoPlant):
+    """The airframe with propeller bodies of inertia J_r spinning on hinges and servo hinges
+    that move, their joint trajectories prescribed: MuJoCo's multibody dynamics then produces the
+    propellers' whole reaction on the body (gyroscopic moment, spin-up reaction, servo-tilt terms).
+
+    Prescribed motion. At every RK4 stage (``mjcb_control``, which MuJoCo calls inside each
+    stage's forward pass, with the stage time in ``d.time``) the joint torques lambda of the
+    servo and spin hinges are solved from the KKT system
+
+        [ M   -S^T ] [qacc  ]   [f]      f = qfrc_passive + qfrc_actuator - qfrc_bias
+        [ C    0   ] [lambda] = [r]      (MuJoCo's own mass matrix, bias and actuator forces)
+
+    so that the accelerations MuJoCo then computes, qacc = M^-1 (f + S^T lambda), satisfy the
+    prescription C qacc = r exactly (to round-off): servo hinges qacc = y''(t) of the lag;
+    spin hinges (``spin='absolute'``, the default) d/dt (z_n . omega_prop,n) = s_n omega_n'(t),
+    i.e. the propeller's absolute angular velocity about its axis is s_n omega_n(t), which is
+    the propeller momentum J_r s_n omega_n a_n that omnijax's h describes; with
+    ``spin='relative'`` the hinge rate itself is s_n omega_n (what an ESC regulates), and MuJoCo
+    then also carries J_r (a_n . omega_B) a_n, a 4 J_r / J = 0.7 % extra inertia about the rotor
+    axes that omnijax neglects. lambda is an internal torque pair (hinge child/parent): it
+    cannot change the total momentum. At the start of every step the joint positions and rates
+    are reset to the exact y(t_k), y'(t_k) (the integrated ones differ by RK4's O(h^5)), so the
+    only error of the prescription is RK4's own stage error, the same order as the body's.
+
+    Motor torque and drag. Thrust k_f omega^2 and the aerodynamic drag torque -s_n k_m omega^2
+    along z_n act on the *propeller* (site actuator on ``prop{n}``); the spin hinge's lambda
+    is the motor torque, s_n (k_m omega^2 + J_r omega') plus small coupling terms, and its
+    reaction on the body is the drag torque of omnijax plus the spin-up reaction
+    -J_r s_n omega_n' a_n, each counted once. (A motor torque s_n (k_m omega^2 + J_r omega') on top
+    of a drag torque applied to the body would count the drag twice.)
+
+    Armature of the servo hinges (default 1e-3 kg m^2; the carriers are near-massless) only
+    conditions M: with the hinge accelerations prescribed it enters lambda (armature * qacc, which
+    ``last_lambda`` removes again) and nothing else; the spin hinges have none (their inertia is J_r).
+    ``transverse_inertia``: the propellers' inertia about their transverse axes (default 1e-14,
+    omnijax neglects it; 'disc' gives the physical thin disc J_r/2); it is written into the
+    compiled model since MJCF refuses A + B < C.
+    """
+
+    spin: str = "absolute"
+    servos: tuple = ()  # ((qpos adr, dof adr, index into u), ...)
+    spins: tuple = ()  # ((qpos adr, dof adr, rotor n, prop body id), ...)
+    y: np.ndarray | None = None  # actuator output at data.time
+    prescription: object = None
+    last_lambda: np.ndarray | None = None  # servo torques then motor torques at the last stage
+
+    @classmethod
+    def create(cls, cfg, params, *, spin: str = "absolute", transverse_inertia=1e-14, armature: float = 1e-3,
+               **kw) -> SpinningRotorPlant:
+        if spin not in ("absolute", "relative"):
+            raise ValueError(f"spin must be 'absolute' or 'relative', got {spin!r}")
+        name = config_name(cfg)
+        j_spin = float(np.asarray(params.J_r, dtype=np.float64))
+        model = build_model(name, params, spinning_rotors=True, armature=armature, **kw)
+        t_in = j_spin / 2 if transverse_inertia == "disc" else float(transverse_inertia)
+        for n in range(4):
+            b = model.body(f"prop{n + 1}")
+            if not np.allclose(model.body_iquat[b.id], [1, 0, 0, 0]):
+                raise RuntimeError("propeller inertia frame is not the body frame")
+            model.body_inertia[b.id] = [t_in, t_in, j_spin]
+        out = cls(name, model, mujoco.MjData(model), float(np.asarray(params.k_f)), spin=spin)
+        out.servos = tuple(out.hinge_addr())
+        spins = []
+        for n in range(4):
+            j = model.joint(f"spin{n + 1}")
+            spins.append((int(j.qposadr[0]), int(j.dofadr[0]), n, int(model.body(f"prop{n + 1}").id)))
+        out.spins = tuple(spins)
+        out._prepare()
+        return out
+
+    # -- joint prescription
+    def _prepare(self) -> None:
+        """Index arrays and the constant parts of the KKT matrix (once per model)."""
+        self._servo_dof = np.array([da for _, da, _ in self.servos], dtype=int)
+        self._servo_u = np.array([idx for _, _, idx in self.servos], dtype=int)
+        self._spin_dof = np.array([da for _, da, _, _ in self.spins], dtype=int)
+        self._spin_body = [bid for _, _, _, bid in self.spins]
+        self._s = np.asarray(SPIN_SIGN)
+        self._A = np.concatenate([self._servo_dof, self._spin_dof])
+        nv, na = self.model.nv, len(self._A)
+        K = np.zeros((nv + na, nv + na))
+        K[self._A, nv + np.arange(na)] = -1.0
+        K[nv + np.arange(na), self._A] = 1.0  # servo rows, and spin rows in 'relative' mode
+        self._K, self._rhs = K, np.zeros(nv + na)
+        self._M = np.zeros((nv, nv))
+        self._jac = np.zeros((3, nv))
+        chains = []  # dofs from each spin hinge to the root (MuJoCo's cacc = sum cdof qacc + cdof_dot qvel)
+        for da in self._spin_dof:
+            chain, j = [], int(da)
+            while j >= 0:
+                chain.append(j)
+                j = int(self.model.dof_parentid[j])
+            chains.append(np.array(chain))
+        self._chains = chains
+
+    @property
+    def prescribed_dofs(self) -> np.ndarray:
+        return self._A
+
+    def _axis_rate_row(self, bid):
+        """(a, jacr) of propeller body ``bid``: a its world spin axis, omega_prop = jacr qvel."""
+        mujoco.mj_jacBody(self.model, self.data, None, self._jac, bid)
+        return self.data.xmat[bid].reshape(3, 3)[:, 2].copy(), self._jac
+
+    def reset_joints(self, y, yd) -> None:
+        """Servo hinges at y, y'; spin hinges so that the spin rate is s_n y_n (see ``spin``)."""
+        m, d = self.model, self.data
+        for qa, da, idx in self.servos:
+            d.qpos[qa] = y[idx]
+            d.qvel[da] = yd[idx]
+        for qa, da, n, _ in self.spins:
+            d.qpos[qa] = np.mod(d.qpos[qa], 2 * np.pi)
+            d.qvel[da] = SPIN_SIGN[n] * y[n]
+        if self.spin == "absolute":
+            mujoco.mj_kinematics(m, d)
+            mujoco.mj_comPos(m, d)
+            for _, da, n, bid in self.spins:
+                a, jacr = self._axis_rate_row(bid)
+                d.qvel[da] = 0.0
+                d.qvel[da] = SPIN_SIGN[n] * y[n] - a @ (jacr @ d.qvel)  # a . (spin hinge axis) = 1
+
+    def _callback(self, m, d) -> None:
+        y, yd, ydd = self.prescription.at(d.time)
+        d.ctrl[:] = self.k_f * y[0:4] ** 2
+        d.qfrc_applied[:] = 0.0
+        mujoco.mj_fwdActuation(m, d)  # qfrc_actuator of this ctrl (MuJoCo recomputes the same next)
+        nv, ns = m.nv, len(self._servo_dof)
+        K, rhs = self._K, self._rhs
+        rhs[:nv] = d.qfrc_passive + d.qfrc_actuator - d.qfrc_bias
+        rhs[nv:nv + ns] = ydd[self._servo_u]  # servo hinges: qacc = y''
+        rhs[nv + ns:] = self._s * yd[0:4]  # spin: (hinge, or absolute axial) acceleration = s_n omega_n'
+        if self.spin == "absolute":  # a . alpha_prop = a . (jacr qacc + sum_chain cdof_dot qvel) = s_n omega_n'
+            for i, (bid, chain) in enumerate(zip(self._spin_body, self._chains)):
+                a, jacr = self._axis_rate_row(bid)
+                K[nv + ns + i, :nv] = a @ jacr
+                rhs[nv + ns + i] -= a @ (d.cdof_dot[chain, 0:3].T @ d.qvel[chain])
+        _full_inertia_into(m, d, self._M)
+        K[:nv, :nv] = self._M
+        z = np.linalg.solve(K, rhs)
+        A = self._A
+        d.qfrc_applied[A] = z[nv:]
+        # joint torques of the servos and motors (the armature's share, armature * qacc, removed)
+        self.last_lambda = z[nv:] - m.dof_armature[A] * z[:nv][A]
+
+    def _with_callback(self, fn):
+        mujoco.set_mjcb_control(self._callback)
+        try:
+            return fn()
+        finally:
+            mujoco.set_mjcb_control(None)
+
+    # -- state and inputs
+    def set_state(self, x, y=None, yd=None) -> None:
+        """Body state x12, actuator output y (nu,) and its rate yd (default 0)."""
+        super().set_state(x)
+        if y is not None:
+            self.y = np.asarray(y, dtype=np.float64).copy()
+        if self.y is None:
+            raise ValueError("the actuator output y must be given once")
+        yd = np.zeros_like(self.y) if yd is None else np.asarray(yd, dtype=np.float64)
+        self.reset_joints(self.y, yd)
+
+    def accelerations(self, x, u, u_dot=None, u_ddot=None) -> np.ndarray:
+        """x_ddot (6,) from mj_forward at body state x, actuator output u and rates u_dot."""
+        u = np.asarray(u, dtype=np.float64)
+        u_dot = np.zeros_like(u) if u_dot is None else np.asarray(u_dot, dtype=np.float64)
+        self.set_state(x, u, u_dot)
+        self.prescription = FrozenInput(u, u_dot, u_ddot)
+        self._with_callback(lambda: mujoco.mj_forward(self.model, self.data))
+        return self.euler_accelerations(x)
+
+    def step(self, u_c, tau=0.02, substeps: int = 1) -> None:
+        """One control period of ``substeps`` MuJoCo steps with command u_c held and the
+        actuators following the exact lag from the current output y."""
+        u_c = np.asarray(u_c, dtype=np.float64)
+        if u_c.shape != (self.nu,):
+            raise ValueError(f"u must have shape ({self.nu},) for {self.cfg_name}, got {u_c.shape}")
+        seg = LagSegment(self.data.time, u_c, self.y, tau)
+        self.prescription = seg
+
+        def run():
+            for _ in range(int(substeps)):
+                y, yd, _ = seg.at(self.data.time)
+                self.reset_joints(y, yd)
+                mujoco.mj_step(self.model, self.data)
+
+        self._with_callback(run)
+        self.y = seg.at(self.data.time)[0]
+
+    # -- diagnostics
+    def joint_rates(self):
+        """(servo hinge qvel, spin rates z_n . omega_prop,n) after a forward pass."""
+        servo = np.array([self.data.qvel[da] for _, da, _ in self.servos])
+        spin = []
+        for _, _, _, bid in self.spins:
+            a, jacr = self._axis_rate_row(bid)
+            spin.append(a @ (jacr @ self.data.qvel))
+        return servo, np.array(spin)
+
+    def total_momentum(self):
+        """(linear, angular about the system CoM) momentum of body + rotors, world frame, at the
+        current qpos, qvel (mj_step leaves the kinematics of its last RK4 stage: recomputed)."""
+        m, d = self.model, self.data
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        mujoco.mj_comVel(m, d)
+        mujoco.mj_subtreeVel(m, d)
+        b = self.model.body("body").id
+        return d.subtree_linvel[b] * m.body_subtreemass[b], d.subtree_angmom[b].copy()
