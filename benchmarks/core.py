@@ -89,7 +89,8 @@ def make(batch: int, unc: str, duration: float, dtype=jnp.float32, record=False)
 
 def chunk_args(cell, batch: int, seed: int = 0):
     f = cell.nominal.m.dtype
-    return (cell, jnp.ones(batch, f), jnp.arange(batch, dtype=jnp.uint32), jnp.uint32(seed))
+    quantiles = jnp.full((batch, len(perturbations.NAMES)), jnp.nan, f)  # NaN: magnitudes drawn at random
+    return (cell, jnp.ones(batch, f), jnp.arange(batch, dtype=jnp.uint32), jnp.uint32(seed), quantiles)
 
 
 def cpu_model() -> str:

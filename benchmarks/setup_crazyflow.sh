@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
-# Create benchmarks/.venv-crazyflow with crazyflow (the peer simulator) in it. Idempotent.
-# crazyflow lives only in this venv: it is never a dependency of omnijax. crazyflow 0.4.0
+# Create benchmarks/.venv-crazyflow with crazyflow (the peer simulator) in it. Idempotent. Opt-in:
+# neither the README's test command nor CI runs it (the venv is about 1.3 GB); with the venv in
+# place, tests/test_benchmarks_smoke.py also runs the crazyflow smoke test. crazyflow lives only
+# in this venv: it is never a dependency of omnijax. crazyflow 0.4.0
 # requires jax!=0.10.2 (the system jax), so pip puts jax/jaxlib 0.10.1 in the venv.
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"

@@ -77,7 +77,7 @@ def output(g: Segment, s):
     on_ramp = s < g.t1
     since = jnp.maximum(s - g.t1, 0.0)
     decay = jnp.where(g.lagged, jnp.exp(-since / g.tau), 0.0)  # e^{-(s - t1)/tau}
-    approach = jnp.where(g.lagged, -jnp.expm1(-since / g.tau), 1.0)  # 1 - e^{-(s - t1)/tau}
+    approach = 1.0 - decay  # its rounding (~1e-7 of d1 in float32) is far below any effect
     y = g.y0 + g.sg * jnp.where(on_ramp, g.r * s, (g.gap - g.d1) + g.d1 * approach)
     y_dot = g.sg * jnp.where(on_ramp, g.r, g.d1 * decay / g.tau)
     return y, y_dot
@@ -98,10 +98,12 @@ def stages(g: Segment, dt):
     the RK4 (Simpson) weights 1/6, 4/6, 1/6 reproduce the exact integrals of y and y' over the step:
     y_0 = 6 mean(y) - 4 y(dt/2) - y(dt). For a lag slower than the step this differs from y(0) by
     Simpson's O(dt^4) error (fourth order kept); for a lag faster than the step (100 us against
-    1 ms) the body feels the lag's true average instead of a transient the stages miss."""
+    1 ms) the body feels the lag's true average instead of a transient the stages miss. A channel
+    without lag or rate limit jumps at s = 0 (``yp`` = y(0+), the last value returned): the rollout
+    applies that jump's momentum exchange itself, so the rates integrate from y(0+)."""
     (yp, ydp), (yh, ydh), (y1, yd1) = (output(g, s) for s in (0.0 * dt, 0.5 * dt, dt))
     y0 = 6.0 * integral(g, dt) / dt - 4.0 * yh - y1
-    yd0 = 6.0 * (y1 - g.y0) / dt - 4.0 * ydh - yd1
+    yd0 = 6.0 * (y1 - yp) / dt - 4.0 * ydh - yd1  # from y(0+): a lag-free jump is not a rate
     return (y0, yd0), (yh, ydh), (y1, yd1), yp
 
 

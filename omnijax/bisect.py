@@ -1,173 +1,494 @@
-"""Batched gain bisection and the Uncertainty Impact Factor (section "Fabrication Considerations").
+"""Batched gain search and the Uncertainty Impact Factor (section "Fabrication Considerations").
 
-The SMC robust gain is scaled as k = kappa k_base. For every draw, kappa* is the smallest
-kappa whose run passes an explicit criterion (NOTES point 6), found by geometric bisection
-with a static number of iterations; all draws advance together, one vmapped rollout per
-iteration. UIF = max(k_n) / max(k_o) = kappa*_n / kappa*_o, both from this same search.
+UIF = max(k_n) / max(k_o) (NOTES 6). ``k_o`` is the robust gain of the controller *designed*
+for the original system: the SMC's ``k = kappa_o k_base`` with the sweep's designed scale
+kappa_o (1 unless set). The "original behaviour" is the nominal plant flown at k_o (the
+``baseline``). A perturbed draw passes at kappa when it is stable, settles no later than the
+baseline plus a tolerance, and its RMS and peak errors exceed the baseline's by no more than
+stated floors (``PassCriterion``). kappa*_n is the smallest kappa >= kappa_o that passes,
+found per draw by a bracket scan and geometric bisection, all draws advancing together (one
+vmapped rollout per step). UIF = kappa*_n / kappa_o >= 1; the nominal cell is 1 by definition.
 """
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields, replace
 
 import numpy as np
 import pandas as pd
 
-from . import runner
+from . import perturbations, runner, stats
+
+# Relative tolerances: result column <= baseline column + tolerance.
+RELATIVE = dict(settle_tol="settling_time", rms_pos_tol="rms_pos", max_pos_tol="max_pos",
+                rms_att_tol_deg="rms_att_deg", max_att_tol_deg="max_att_deg")
+# Optional absolute bounds: result column <= bound.
+ABSOLUTE = dict(max_chatter_omega="chatter_omega", max_chatter_beta="chatter_beta",
+                max_sat_omega_frac="sat_omega_frac", max_sat_angle_frac="sat_angle_frac")
+BASELINE_COLUMNS = tuple(RELATIVE.values())
+READINGS = ("scalar", "vector")
+K_BASE = np.array([1.0, 1.0, 1.0, 2.0, 2.0, 2.0])  # the SMC's default k (control.smc), for tests without a cell
+# bisect: keys of a sweep (schema) with their defaults; the search's own are those of ``search``.
+SEARCH_DEFAULTS = dict(kappa_o=1.0, kappa_hi=100.0, iterations=8, scan_points=5, reading="scalar",
+                       criterion_draws=128, holdout=True, beta=1e-6)
+_RENAMED = dict(rms_pos="rms_pos_tol", rms_att_deg="rms_att_tol_deg", settle_by="settle_tol",
+                max_pos="max_pos_tol", max_att_deg="max_att_tol_deg")
 
 
 @dataclass(frozen=True)
 class PassCriterion:
-    """A run passes when all of these hold (None: not checked).
+    """"Closely matches the original behaviour in stability, settling time and tracking error":
+    status ok, and each relative quantity at most the baseline's plus its tolerance (None: not
+    checked). Defaults: +1 s settling (two time constants of the position sliding surface,
+    lambda = 2 1/s), +1 cm RMS and peak position error (1 % of maneuver 3's 1 m amplitude),
+    +0.5 deg RMS and peak attitude error (2.5 % of its 20 deg); they equal the settling band
+    (criteria.settle_pos, settle_att_deg), so a draw that settles before the evaluation window
+    meets the error floors. The absolute chattering and saturation bounds are off by default."""
 
-    Defaults express "closely matches the original behaviour in stability, settling time and
-    tracking error": no failure status; settled into the settling band (sim criteria:
-    1 cm and 0.5 deg by default) by ``settle_by``; RMS errors over the evaluation window
-    below 1 cm (1 % of maneuver 3's 1 m amplitude) and 0.5 deg (2.5 % of its 20 deg)."""
-
-    rms_pos: float | None = 0.01  # m
-    rms_att_deg: float | None = 0.5  # deg
-    settle_by: float | None = 5.0  # s
-    max_pos: float | None = None  # m
-    max_att_deg: float | None = None
-    max_chatter_omega: float | None = None  # rad/s per s (total variation)
-    max_chatter_beta: float | None = None  # deg per s
-    max_sat_omega_frac: float | None = None
-    max_sat_angle_frac: float | None = None
+    settle_tol: float | None = 1.0  # s, settling_time <= baseline + this
+    rms_pos_tol: float | None = 0.01  # m, over the evaluation window
+    max_pos_tol: float | None = 0.01  # m
+    rms_att_tol_deg: float | None = 0.5  # deg
+    max_att_tol_deg: float | None = 0.5  # deg
+    max_chatter_omega: float | None = None  # rad/s per s (total variation), absolute
+    max_chatter_beta: float | None = None  # deg per s, absolute
+    max_sat_omega_frac: float | None = None  # absolute
+    max_sat_angle_frac: float | None = None  # absolute
 
     @classmethod
     def from_dict(cls, d: dict | None) -> "PassCriterion":
         d = dict(d or {})
-        unknown = set(d) - set(cls.__dataclass_fields__)
+        allowed = [f.name for f in fields(cls)]
+        for k in d:
+            if k in _RENAMED:
+                raise ValueError(f"pass.{k}: replaced by {_RENAMED[k]} (a tolerance over the baseline: the nominal "
+                                 f"plant flown at the designed gain kappa_o)")
+        unknown = set(d) - set(allowed)
         if unknown:
-            raise ValueError(f"pass: unknown key(s) {sorted(unknown)}; expected some of "
-                             f"{sorted(cls.__dataclass_fields__)}")
+            raise ValueError(f"pass: unknown key(s) {sorted(unknown)}; expected some of {allowed}")
         for k, v in d.items():
-            if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0):
+            if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0
+                                  or not math.isfinite(v)):
                 raise ValueError(f"pass.{k}: expected a non-negative number or null, got {v!r}")
-        return cls(**d)
+        return cls(**{k: None if v is None else float(v) for k, v in d.items()})
 
-    def passes(self, res: dict) -> np.ndarray:
+    def scaled(self, factor: float) -> "PassCriterion":
+        """The same criterion with every relative tolerance times ``factor`` (criterion sensitivity)."""
+        return replace(self, **{k: None if getattr(self, k) is None else getattr(self, k) * factor
+                                for k in RELATIVE})
+
+    def passes(self, res: dict, base: dict) -> np.ndarray:
+        """Pass flags (n,) of results ``res`` against the baseline ``base`` (arrays broadcastable
+        to (n,)); a NaN metric (failed draw, or failed baseline) never passes."""
         ok = np.asarray(res["status"]) == 0
-        bounds = dict(rms_pos="rms_pos", rms_att_deg="rms_att_deg", max_pos="max_pos", max_att_deg="max_att_deg",
-                      max_chatter_omega="chatter_omega", max_chatter_beta="chatter_beta",
-                      max_sat_omega_frac="sat_omega_frac", max_sat_angle_frac="sat_angle_frac")
-        for field, col in bounds.items():
+        for field, col in RELATIVE.items():
+            tol = getattr(self, field)
+            if tol is not None:
+                ok &= np.asarray(res[col], float) <= np.asarray(base[col], float) + tol
+        for field, col in ABSOLUTE.items():
             lim = getattr(self, field)
             if lim is not None:
-                ok &= np.asarray(res[col]) <= lim
-        if self.settle_by is not None:
-            ok &= np.asarray(res["settling_time"]) <= self.settle_by
+                ok &= np.asarray(res[col], float) <= lim
         return ok
 
     def as_dict(self):
         return asdict(self)
 
 
-def search(sim, cell, seed, draws, criterion: PassCriterion, kappa_lo=0.01, kappa_hi=100.0, iterations=8,
-           scan_points=5, chunk=1024, devices=None, passes=None) -> dict:
-    """kappa* per draw: {draw, kappa_star, unreachable, at_lower_bound, resolution, + metrics at kappa*}.
+def require_robust_gain(controller: str) -> None:
+    """The UIF is a ratio of robust gains: refuse a controller that has none."""
+    if controller != "smc":
+        raise ValueError(f"controller {controller!r} has no robust gain k (the PID-based controller's gains are "
+                         "not a sliding-mode switching gain), so kappa* and the UIF are undefined for it; use "
+                         "controller 'smc', or mode: simulate to fly it")
 
-    Bracket first: every draw is run on ``scan_points`` geometric points from kappa_lo to
-    kappa_hi (the bracket's ends included). A draw passing at kappa_lo gets kappa_lo; one
-    passing at none of them is unreachable (kappa_star = NaN), never a made-up number;
-    otherwise its bracket is [last failing point, first passing point]. The scan matters
-    because the pass region is not monotone: with actuator lags a high gain destabilises the
-    loop (the paper's "delay of servo motors ... leads to instability"), so kappa_hi alone
-    would call a reachable draw unreachable. Then ``iterations`` geometric bisection steps keep
-    [lo fails, hi passes]; kappa* = hi, within a factor ``resolution`` of the threshold.
-    ``passes(kappas, draws)`` may replace the rollout (tests with a known threshold)."""
-    if not (0 < kappa_lo < kappa_hi and math.isfinite(kappa_hi)):
-        raise ValueError(f"bisect: need 0 < kappa_lo < kappa_hi, got kappa_lo={kappa_lo}, kappa_hi={kappa_hi}")
+
+def kappa_array(kappa, reading: str):
+    """The runner's kappa for a per-draw scale: (n,) in the scalar reading, (n, 2) =
+    [translational, rotational] in the vector reading (here both equal)."""
+    kappa = np.asarray(kappa, float)
+    return np.stack([kappa, kappa], axis=-1) if reading == "vector" else kappa
+
+
+def baseline(sim, cell, seed, kappa_o=1.0, reading="scalar", chunk=1024, devices=None) -> dict:
+    """The original behaviour: the nominal plant (every perturbation off) flown at kappa_o.
+    The nominal plant draws nothing at random, so one run serves every draw: {column: (1,)}."""
+    nominal = cell._replace(pert=perturbations.build([], cell.nominal.m.dtype))
+    return runner.run_draws(sim, nominal, seed, np.arange(1), kappa=kappa_array([kappa_o], reading), chunk=chunk,
+                            devices=devices)
+
+
+def run_packed(sim, cell, seed, entries, chunk=1024, devices=None) -> list[dict]:
+    """One runner call for several (draws, kappa) batches, concatenated and padded to a whole
+    number of ``chunk`` draws, so that every call of a cell has one compiled shape (a new batch
+    shape costs a compilation); returns the results of each batch."""
+    sizes = [len(d) for d, _ in entries]
+    idx = np.concatenate([np.asarray(d) for d, _ in entries])
+    kap = np.concatenate([np.asarray(k, float) for _, k in entries])
+    n = len(idx)
+    pad = max(chunk, -(-n // chunk) * chunk) - n
+    if pad:
+        idx = np.concatenate([idx, np.repeat(idx[-1:], pad)])
+        kap = np.concatenate([kap, np.repeat(kap[-1:], pad, axis=0)])
+    res = runner.run_draws(sim, cell, seed, idx, kappa=kap, chunk=chunk, devices=devices)
+    bounds = np.cumsum([0] + sizes)
+    return [{k: np.asarray(v)[a:b] for k, v in res.items()} for a, b in zip(bounds[:-1], bounds[1:])]
+
+
+class _Search:
+    """One bracket-and-bisect search over the draws ``idx`` (indices into the cell's draws)."""
+
+    def __init__(self, idx, crit, lift, scans, grid, keep):
+        self.idx, self.crit, self.lift = idx, crit, lift
+        passed = np.stack([p for p, _ in scans])  # (points, m)
+        m = len(idx)
+        self.any_pass = passed.any(axis=0)
+        first = np.where(self.any_pass, passed.argmax(axis=0), len(grid) - 1)
+        self.at_lo = passed[0]
+        self.lo = np.log(grid[np.maximum(first - 1, 0)])
+        self.hi = np.log(grid[first])
+        self.best = None if not keep or scans[0][1] is None else {
+            k: np.stack([r[k] for _, r in scans])[first, np.arange(m)] for k in scans[0][1]}
+        self.active = self.any_pass & ~self.at_lo
+        self.k0 = grid[0]
+
+    def update(self, sel, passed, res):
+        """Bisection step for the active draws ``sel`` (indices into this search) that ``passed``."""
+        mid = 0.5 * (self.lo[sel] + self.hi[sel])
+        self.hi[sel] = np.where(passed, mid, self.hi[sel])
+        self.lo[sel] = np.where(passed, self.lo[sel], mid)
+        if self.best is not None and res is not None:
+            for k, v in self.best.items():
+                v[sel] = np.where(passed.reshape((-1,) + (1,) * (v.ndim - 1)), res[k], v[sel])
+
+    @property
+    def kappa_star(self):
+        return np.where(self.at_lo, self.k0, np.where(self.any_pass, np.exp(self.hi), np.nan))
+
+
+def search(sim, cell, seed, draws, criterion: PassCriterion, base: dict | None = None, kappa_o=1.0, kappa_hi=100.0,
+           iterations=8, scan_points=5, reading="scalar", extra: dict | None = None, chunk=1024, devices=None,
+           passes=None) -> dict:
+    """kappa*_n per draw (the smallest kappa >= kappa_o that passes) and the UIF, with metrics at kappa*.
+
+    Bracket first: every draw is run on ``scan_points`` geometric points from kappa_o to kappa_hi
+    (ends included). A draw passing at kappa_o gets kappa_o (UIF 1); one passing at none of them
+    is unreachable (NaN), never a made-up number; otherwise its bracket is [last failing point,
+    first passing point]. The scan matters because the pass region is not monotone: with
+    actuator lags a high gain destabilises the loop, so kappa_hi alone would call a reachable draw
+    unreachable. Then ``iterations`` geometric bisection steps keep [lo fails, hi passes]; kappa* =
+    hi, within a factor ``resolution`` of the threshold. Only draws with an open bracket are flown
+    in a step, every search of the call in one runner call (``run_packed``).
+
+    ``reading='vector'``: the paper's k is a vector; the translational and rotational scales are
+    searched separately, each with the other at kappa_o, and together, and the draw keeps the
+    passing direction of least max(k_n): UIF = max(k_n) / max(k_o), kappa_star = max(k_n) /
+    max(k_base). ``extra = {name: (criterion, m)}`` repeats the (scalar) search with another
+    criterion on the first m draws, reusing the scan: columns kappa_star_<name>, unreachable_<name>.
+    ``base`` is the baseline (``baseline``); ``passes(kappa, draws, criterion)`` may replace the
+    rollout (tests with a known threshold; kappa is (n,) or (n, 2))."""
+    if not (0 < kappa_o < kappa_hi and math.isfinite(kappa_hi)):
+        raise ValueError(f"bisect: need 0 < kappa_o < kappa_hi, got kappa_o={kappa_o}, kappa_hi={kappa_hi}")
     for name, v, least in (("iterations", iterations, 1), ("scan_points", scan_points, 2)):
         if isinstance(v, bool) or int(v) != v or v < least:
             raise ValueError(f"bisect.{name} must be an integer >= {least}, got {v!r}")
+    if reading not in READINGS:
+        raise ValueError(f"bisect.reading: expected one of {list(READINGS)}, got {reading!r}")
+    if passes is None and base is None:
+        raise ValueError("bisect.search needs the baseline (bisect.baseline) for the relative criterion")
     draws = np.asarray(draws)
     n = len(draws)
-
-    def evaluate(kappas):
-        if passes is not None:
-            return np.asarray(passes(kappas, draws)), None
-        res = runner.run_draws(sim, cell, seed, draws, kappa=kappas, chunk=chunk, devices=devices)
-        return criterion.passes(res), res
-
-    grid = np.geomspace(kappa_lo, kappa_hi, int(scan_points))
-    scans = [evaluate(np.full(n, k)) for k in grid]
-    passed = np.stack([p for p, _ in scans])  # (points, n)
-    any_pass = passed.any(axis=0)
-    first = np.where(any_pass, passed.argmax(axis=0), len(grid) - 1)
-    at_lo = passed[0]
-    lo = np.log(grid[np.maximum(first - 1, 0)])
-    hi = np.log(grid[first])
-    best = None if scans[0][1] is None else {k: np.stack([r[k] for _, r in scans])[first, np.arange(n)]
-                                             for k in scans[0][1]}
-    for _ in range(int(iterations)):
-        mid = 0.5 * (lo + hi)
-        p_mid, res = evaluate(np.exp(mid))
-        p_mid &= any_pass & ~at_lo
-        hi = np.where(p_mid, mid, hi)
-        lo = np.where(p_mid, lo, mid)
-        if res is not None:
-            best = {k: np.where(p_mid, res[k], best[k]) for k in best}
-    kappa_star = np.where(at_lo, kappa_lo, np.where(any_pass, np.exp(hi), np.nan))
-    out = {} if best is None else {k: v for k, v in best.items() if k not in ("kappa", "draw")}
+    grid = np.geomspace(kappa_o, kappa_hi, int(scan_points))
     resolution = (grid[1] / grid[0]) ** (1.0 / 2 ** int(iterations))
-    return {"draw": draws, "kappa_star": kappa_star, "unreachable": ~any_pass, "at_lower_bound": at_lo,
-            "kappa_lo": np.full(n, kappa_lo), "kappa_hi": np.full(n, kappa_hi),
-            "resolution": np.full(n, resolution), **out}
+
+    def evaluate(jobs):
+        """jobs: [(idx, kappa, criterion)] -> [(passed, results or None)], one runner call for all."""
+        if passes is not None:
+            return [(np.asarray(passes(k, draws[i], c), bool), None) for i, k, c in jobs]
+        results = run_packed(sim, cell, seed, [(draws[i], k) for i, k, _ in jobs], chunk, devices)
+        return [(c.passes(r, base), r) for (_, _, c), r in zip(jobs, results)]
+
+    everyone = np.arange(n)
+    k_base = K_BASE if cell is None else np.asarray(cell.gains.k, float).reshape(-1)
+    kt, kr = float(np.max(k_base[:3])), float(np.max(k_base[3:]))
+    if reading == "scalar":
+        lifts = {"scalar": lambda s: s}
+    else:
+        # ties go to the first: raise one gain group rather than both
+        lifts = {"t": lambda s: np.stack([s, np.full_like(s, kappa_o)], axis=-1),
+                 "r": lambda s: np.stack([np.full_like(s, kappa_o), s], axis=-1),
+                 "scalar": lambda s: np.stack([s, s], axis=-1)}
+    scans = {name: [] for name in lifts}
+    for g in grid:  # the bracket scan: every direction at this point in one call
+        for name, r in zip(lifts, evaluate([(everyone, lift(np.full(n, g)), criterion) for lift in lifts.values()])):
+            scans[name].append(r)
+    searches = {name: _Search(everyone, criterion, lifts[name], scans[name], grid, keep=True) for name in lifts}
+    for name, (crit, m) in (extra or {}).items():
+        sub = np.arange(int(min(m, n)))
+        if passes is None:
+            sc = [(crit.passes({k: v[sub] for k, v in r.items()}, base), None) for _, r in scans["scalar"]]
+        else:
+            sc = [evaluate([(sub, lifts["scalar"](np.full(len(sub), g)), crit)])[0] for g in grid]
+        searches[name] = _Search(sub, crit, lifts["scalar"], sc, grid, keep=False)
+    for _ in range(int(iterations)):
+        todo = [(name, np.nonzero(sr.active)[0]) for name, sr in searches.items() if sr.active.any()]
+        if not todo:
+            break
+        jobs = [(searches[name].idx[sel], searches[name].lift(np.exp(0.5 * (searches[name].lo[sel] +
+                                                                             searches[name].hi[sel]))),
+                 searches[name].crit) for name, sel in todo]
+        for (name, sel), (p, res) in zip(todo, evaluate(jobs)):
+            searches[name].update(sel, p, res)
+    found = {name: (searches[name].kappa_star, ~searches[name].any_pass, searches[name].at_lo,
+                    searches[name].best) for name in lifts}
+
+    def max_k(name, s):  # max(k_n) / max(k_base) of direction ``name`` at scale s
+        t, r = {"scalar": (s, s), "t": (s, kappa_o), "r": (kappa_o, s)}[name]
+        return np.maximum(t * kt, r * kr) / max(kt, kr)
+
+    ks, unreachable, at_lo, best = found["scalar"]
+    out = {}
+    if reading == "vector":
+        cost = np.stack([np.where(found[d][1], np.inf, max_k(d, found[d][0])) for d in lifts])
+        pick = np.argmin(cost, axis=0)
+        names = list(lifts)
+        k_vec = np.full((n, 2), np.nan)
+        for j, d in enumerate(names):
+            sel = pick == j
+            t, r = {"scalar": (found[d][0], found[d][0]), "t": (found[d][0], np.full(n, kappa_o)),
+                    "r": (np.full(n, kappa_o), found[d][0])}[d]
+            k_vec[sel] = np.stack([t, r], axis=-1)[sel]
+            if best is not None and found[d][3] is not None:
+                best = {k: np.where(sel.reshape((-1,) + (1,) * (np.ndim(v) - 1)), found[d][3][k], v)
+                        for k, v in best.items()}
+        unreachable = np.all(np.isinf(cost), axis=0)
+        k_vec[unreachable] = np.nan
+        out.update(kappa_t_star=k_vec[:, 0], kappa_r_star=k_vec[:, 1], kappa_scalar_star=ks,
+                   direction=np.where(unreachable, "none", np.array(names)[pick]))
+        ks = np.where(unreachable, np.nan, cost.min(axis=0))
+    for name in extra or {}:
+        m = len(searches[name].idx)
+        k_x, u_x = searches[name].kappa_star, ~searches[name].any_pass
+        out[f"kappa_star_{name}"] = np.concatenate([k_x, np.full(n - m, np.nan)])
+        out[f"unreachable_{name}"] = np.concatenate([u_x, np.zeros(n - m, bool)])
+        out[f"criterion_subset_{name}"] = np.arange(n) < m
+    metrics = {} if best is None else {k: v for k, v in best.items() if k not in ("kappa", "draw")}
+    return {"draw": draws, "kappa_star": ks, "uif": ks / kappa_o, "unreachable": unreachable,
+            "at_lower_bound": at_lo, "kappa_o": np.full(n, float(kappa_o)), "kappa_hi": np.full(n, float(kappa_hi)),
+            "resolution": np.full(n, resolution), **out, **metrics}
 
 
-def uif_table(df: pd.DataFrame, by=("config",), perturbation="perturbation", nominal="none") -> pd.DataFrame:
-    """UIF per (config, perturbation): kappa*_n / kappa*_o with kappa*_o the median over the
-    nominal cell's draws; median, p5, p95 and max over draws, and the count of unreachable draws."""
-    by = [c for c in by if c in df.columns]
+def nominal(base: dict, n: int, search_opts: dict, extra: dict | None = None) -> dict:
+    """Rows of the nominal cell: it is the baseline, so UIF = 1 by definition (no search); if the
+    designed system itself fails (baseline status not ok), kappa* is NaN (unreachable)."""
+    o = {**SEARCH_DEFAULTS, **search_opts}
+    ok = bool(np.asarray(base["status"])[0] == 0)
+    rep = {k: np.repeat(np.asarray(v)[:1], n, axis=0) for k, v in base.items() if k not in ("kappa", "draw")}
+    k_o = float(o["kappa_o"])
+    res = dict(draw=np.arange(n), kappa_star=np.full(n, k_o if ok else np.nan), uif=np.full(n, 1.0 if ok else np.nan),
+               unreachable=np.full(n, not ok), at_lower_bound=np.full(n, ok), kappa_o=np.full(n, k_o),
+               kappa_hi=np.full(n, float(o["kappa_hi"])),
+               resolution=np.full(n, (o["kappa_hi"] / k_o) ** (1.0 / (o["scan_points"] - 1) / 2 ** o["iterations"])),
+               kappa_cert=np.full(n, k_o if ok else np.nan), cert_pass=np.full(n, float(ok)),
+               holdout_pass=np.full(n, float(ok)), holdout_status=np.repeat(np.asarray(base["status"])[:1], n))
+    for name, (_, m) in (extra or {}).items():
+        sub = np.arange(n) < m
+        res.update({f"kappa_star_{name}": np.where(sub, res["kappa_star"], np.nan),
+                    f"unreachable_{name}": sub & ~ok, f"criterion_subset_{name}": sub})
+    return {**rep, **res}
+
+
+def certify(sim, cell, seed, draws, criterion: PassCriterion, base: dict | None, kappa_star, at_lower_bound,
+            kappa_o=1.0, reading="scalar", holdout=True, holdout_draws=None, chunk=1024, devices=None,
+            passes=None) -> dict:
+    """The certificate gain and its held-out check, per draw.
+
+    kappa_cert = max kappa* over the draws (NaN if any is unreachable): the scenario solution
+    with one decision variable. All the search draws are flown at kappa_cert (``cert_pass``;
+    the pass region need not be monotone, so this is checked, not assumed). Then a fresh batch
+    of as many draws, with indices after the search's (disjoint; or ``holdout_draws``), is flown at
+    kappa_cert (``holdout_draw``, ``holdout_pass``, ``holdout_status``). Flags are 1.0 / 0.0, NaN
+    where not flown."""
+    draws = np.asarray(draws)
+    n = len(draws)
+    kappa_star = np.asarray(kappa_star, float)
+    k_cert = float(np.max(kappa_star)) if n and np.all(np.isfinite(kappa_star)) else math.nan
+    hold = int(draws.max()) + 1 + np.arange(n) if holdout_draws is None else np.asarray(holdout_draws)
+    out = dict(kappa_cert=np.full(n, k_cert), cert_pass=np.full(n, np.nan), holdout_draw=hold,
+               holdout_pass=np.full(n, np.nan), holdout_status=np.full(n, -1, np.int32))
+    if not math.isfinite(k_cert):
+        return out
+
+    jobs = ([("cert", draws)] if k_cert != kappa_o else []) + ([("hold", hold)] if holdout else [])
+    if not jobs:
+        got = []
+    elif passes is not None:
+        got = [(np.asarray(passes(kappa_array(np.full(len(d), k_cert), reading), d, criterion), bool),
+                np.zeros(len(d), np.int32)) for _, d in jobs]
+    else:  # both batches in one call (one compiled shape)
+        results = run_packed(sim, cell, seed, [(d, kappa_array(np.full(len(d), k_cert), reading)) for _, d in jobs],
+                             chunk, devices)
+        got = [(criterion.passes(r, base), np.asarray(r["status"], np.int32)) for r in results]
+    got = dict(zip([name for name, _ in jobs], got))
+    out["cert_pass"] = (got["cert"][0] if "cert" in got else np.asarray(at_lower_bound, bool)).astype(float)
+    if "hold" in got:
+        out.update(holdout_pass=got["hold"][0].astype(float), holdout_status=got["hold"][1])
+    return out
+
+
+# ----------------------------------------------------------------------------------------- tables
+
+def _group_columns(df) -> list[str]:
+    """Every label column except the cell id and the perturbation: tables never pool across them."""
+    labels = df.attrs.get("label_columns") or [c for c in ("config", "controller", "maneuver", "gains")
+                                                if c in df.columns]
+    return [c for c in labels if c in df.columns and c not in ("cell_id", "perturbation")]
+
+
+def _cells(df, by):
+    key = ["cell_id"] if "cell_id" in df.columns else by + ["perturbation"]
+    return df.groupby(key, sort=False, dropna=False, observed=True)
+
+
+def _uif_values(h, suffix=""):
+    """UIF per draw, +inf where unreachable (ranked as the largest)."""
+    k_o = h["kappa_o"].to_numpy(float) if "kappa_o" in h else np.ones(len(h))
+    ks = h[f"kappa_star{suffix}"].to_numpy(float)
+    return np.where(h[f"unreachable{suffix}"].to_numpy(bool), np.inf, ks / k_o)
+
+
+def uif_table(df: pd.DataFrame, level=0.95, beta=None) -> tuple[pd.DataFrame, str]:
+    """One row per cell: the UIF's median, p95 (each with its distribution-free ``level`` CI), p5
+    and max over draws; unreachable draws (counted as +inf); the pass fraction at kappa_o with its
+    Clopper-Pearson interval; the certificate kappa_cert with eps at ``beta`` for the cell's N; the
+    held-out pass fraction at kappa_cert with its interval; the median UIF with the tolerances
+    halved and doubled (on the criterion subset). The text gives, per group of label columns,
+    the Kendall tau between the rankings of the uncertainties under the three criteria."""
+    if beta is None:
+        beta = ((df.attrs.get("manifest") or {}).get("sweep", {}).get("bisect") or {}).get("beta", 1e-6)
+    by = _group_columns(df)
     rows = []
-    for key, g in df.groupby(by, sort=False) if by else [((), df)]:
+    for _, h in _cells(df, by):
+        first = h.iloc[0]
+        n = len(h)
+        u = _uif_values(h)
+        med = stats.quantile_ci(u, 0.5, level, lower_end=1.0)
+        p95 = stats.quantile_ci(u, 0.95, level, lower_end=1.0)
+        k0 = int(h["at_lower_bound"].sum()) if "at_lower_bound" in h else 0
+        row = {**{c: first[c] for c in by}, "perturbation": first.get("perturbation", "?"),
+               "kappa_o": float(first.get("kappa_o", 1.0)), "draws": n,
+               "uif_median": med[0], "uif_median_lo": med[1], "uif_median_hi": med[2],
+               "uif_p95": p95[0], "uif_p95_lo": p95[1], "uif_p95_hi": p95[2],
+               "uif_p5": stats.quantile_ci(u, 0.05, level)[0], "uif_max": float(np.max(u)),
+               "unreachable": int(np.isinf(u).sum())}
+        row["pass_kappa_o"] = k0 / n
+        row["pass_kappa_o_lo"], row["pass_kappa_o_hi"] = stats.clopper_pearson(k0, n, level)
+        k_cert = float(first["kappa_cert"]) if "kappa_cert" in h else math.nan
+        cert_ok = math.isfinite(k_cert) and bool((h["cert_pass"] == 1.0).all())
+        row["kappa_cert"] = k_cert if cert_ok else math.nan
+        row["eps"] = stats.certificate_eps(n, beta) if cert_ok else math.nan
+        hp = h["holdout_pass"].dropna() if "holdout_pass" in h else pd.Series(dtype=float)
+        kh = int(hp.sum())
+        row["holdout"] = kh / len(hp) if len(hp) else math.nan
+        row["holdout_lo"], row["holdout_hi"] = stats.clopper_pearson(kh, len(hp), level) if len(hp) else (
+            math.nan, math.nan)
+        for name in ("half", "double"):
+            if f"criterion_subset_{name}" in h:
+                s = h[h[f"criterion_subset_{name}"].astype(bool)]
+                row["criterion_draws"] = len(s)
+                row["uif_median_sub"] = stats.quantile_ci(_uif_values(s), 0.5)[0] if len(s) else math.nan
+                row[f"uif_median_{name}"] = stats.quantile_ci(_uif_values(s, f"_{name}"), 0.5)[0] if len(s) \
+                    else math.nan
+        row["resolution"] = float(first.get("resolution", math.nan))
+        if "deterministic" in h:
+            row["deterministic"] = bool(first["deterministic"])
+        rows.append(row)
+    table = pd.DataFrame(rows)
+    return table, criterion_text(table, by)
+
+
+def criterion_rankings(table: pd.DataFrame, by) -> pd.DataFrame:
+    """Per group of label columns: Kendall tau between the rankings of the uncertainties (nominal
+    left out) by median UIF under the default tolerances and under halved / doubled ones."""
+    if "uif_median_half" not in table:
+        return pd.DataFrame()
+    rows = []
+    groups = table.groupby(by, sort=False, dropna=False, observed=True) if by else [((), table)]
+    for key, g in groups:
+        g = g[g["perturbation"] != "none"]
         key = key if isinstance(key, tuple) else (key,)
-        nom = g[(g[perturbation] == nominal) & ~g["unreachable"]]["kappa_star"]
-        k_o = float(nom.median()) if len(nom) else math.nan
-        for pert, h in g.groupby(perturbation, sort=False):
-            ok = h[~h["unreachable"]]
-            uif = ok["kappa_star"].to_numpy() / k_o
-            q = (lambda p: float(np.quantile(uif, p))) if len(uif) else (lambda p: math.nan)
-            rows.append({**dict(zip(by, key)), "perturbation": pert, "kappa_o": k_o,
-                         "kappa_median": float(ok["kappa_star"].median()) if len(ok) else math.nan,
-                         "uif_median": q(0.5), "uif_p5": q(0.05), "uif_p95": q(0.95),
-                         "uif_max": float(uif.max()) if len(uif) else math.nan,
-                         "unreachable": int(h["unreachable"].sum()), "draws": int(len(h)),
-                         "resolution": float(h["resolution"].iloc[0])})
+        rows.append({**dict(zip(by, key)), "uncertainties": len(g),
+                     "tau_half": stats.kendall_tau(g["uif_median_sub"], g["uif_median_half"]),
+                     "tau_double": stats.kendall_tau(g["uif_median_sub"], g["uif_median_double"])})
     return pd.DataFrame(rows)
 
 
+def criterion_text(table: pd.DataFrame, by) -> str:
+    ranks = criterion_rankings(table, by)
+    if ranks.empty:
+        return ""
+    m = int(table["criterion_draws"].max()) if "criterion_draws" in table else 0
+    lines = [f"Criterion sensitivity (first {m} draws of each cell; the five pass tolerances halved or doubled, "
+             "the settling band kept; Kendall tau-b between the rankings of the uncertainties by median UIF, "
+             "1 = same order):"]
+    for _, r in ranks.iterrows():
+        where = ", ".join(f"{c}={r[c]}" for c in by) or "all"
+        lines.append(f"- {where}: tau(default, halved) = {r['tau_half']:.3f}, tau(default, doubled) = "
+                     f"{r['tau_double']:.3f} over {r['uncertainties']} uncertainties")
+    return "\n".join(lines)
+
+
 def uif_figure(table: pd.DataFrame, path) -> None:
-    """Bar chart of the median UIF with p5-p95 error bars, per perturbation and configuration."""
+    """Median UIF per perturbation and configuration with its 95 % CI, and the p95 (marker, CI);
+    one panel per group of the other label columns; unreachable (inf) values are annotated."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    others = [c for c in table.columns if c not in _TABLE_VALUES and c not in ("config", "perturbation")
+              and table[c].nunique(dropna=False) > 1]
+    panels = list(table.groupby(others, sort=False, dropna=False, observed=True)) if others else [((), table)]
     perts = list(dict.fromkeys(table["perturbation"]))
     configs = list(dict.fromkeys(table["config"])) if "config" in table else [None]
     width = 0.8 / len(configs)
-    fig, ax = plt.subplots(figsize=(max(8, len(perts) * 0.9), 4.5))
-    for j, c in enumerate(configs):
-        t = table if c is None else table[table["config"] == c]
-        t = t.set_index("perturbation").reindex(perts)
-        x = np.arange(len(perts)) + (j - (len(configs) - 1) / 2) * width
-        med = t["uif_median"].to_numpy()
-        err = np.vstack([med - t["uif_p5"].to_numpy(), t["uif_p95"].to_numpy() - med])
-        ax.bar(x, med, width, yerr=np.nan_to_num(err), capsize=2, label=c)
-        for xi, (m, u) in enumerate(zip(med, t["unreachable"].to_numpy())):
-            if u:
-                ax.annotate(f"{u} unreach.", (x[xi], np.nan_to_num(m, nan=1.0)), fontsize=6, rotation=90,
-                            ha="center", va="bottom")
-    ax.set_yscale("log")
-    ax.axhline(1.0, color="k", lw=0.6)
-    ax.set_xticks(np.arange(len(perts)), perts, rotation=35, ha="right", fontsize=8)
-    ax.set_ylabel("UIF = kappa*_n / kappa*_o (median, p5-p95)")
-    ax.set_title("Uncertainty Impact Factor, SMC")
-    if configs[0] is not None:
-        ax.legend(fontsize=8)
+    fig, axes = plt.subplots(len(panels), 1, figsize=(max(8, len(perts) * 0.9), 4.2 * len(panels)), squeeze=False)
+    for ax, (key, tab) in zip(axes[:, 0], panels):
+        finite = tab[["uif_median_hi", "uif_p95_hi"]].to_numpy(float)
+        top = np.nanmax(np.where(np.isfinite(finite), finite, np.nan)) if np.isfinite(finite).any() else 10.0
+        top = max(2.0, 1.5 * top)
+        for j, c in enumerate(configs):
+            t = tab if c is None else tab[tab["config"] == c]
+            t = t.set_index("perturbation").reindex(perts)
+            x = np.arange(len(perts)) + (j - (len(configs) - 1) / 2) * width
+            med = t["uif_median"].to_numpy(float)
+            shown = np.where(np.isposinf(med), top, med)  # NaN: no such cell in this panel
+            lo = np.minimum(t["uif_median_lo"].to_numpy(float), shown)
+            hi = np.where(np.isfinite(t["uif_median_hi"].to_numpy(float)), t["uif_median_hi"].to_numpy(float), top)
+            ax.bar(x, shown, width, yerr=np.nan_to_num(np.vstack([shown - lo, np.maximum(hi - shown, 0)])),
+                   capsize=2, label=c)
+            p95 = t["uif_p95"].to_numpy(float)
+            ax.plot(x, np.where(np.isfinite(p95), p95, np.nan), "k_", ms=8)
+            for xi, (m, u) in enumerate(zip(med, t["unreachable"].to_numpy())):
+                if np.isfinite(u) and u > 0:
+                    ax.annotate(f"{int(u)} unreach.", (x[xi], 1.0 if not np.isfinite(m) else m), fontsize=6,
+                                rotation=90, ha="center", va="bottom")
+        ax.set_yscale("log")
+        ax.set_ylim(0.8, top * 1.5)
+        ax.axhline(1.0, color="k", lw=0.6)
+        ax.set_xticks(np.arange(len(perts)), perts, rotation=35, ha="right", fontsize=8)
+        ax.set_ylabel("UIF = kappa*_n / kappa_o")
+        key = key if isinstance(key, tuple) else (key,)
+        ax.set_title("UIF, SMC: median (bar, 95 % CI), p95 (dash)" +
+                     ("" if not others else " — " + ", ".join(f"{c}={v}" for c, v in zip(others, key))), fontsize=9)
+        if configs[0] is not None:
+            ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+_TABLE_VALUES = ("kappa_o", "draws", "uif_median", "uif_median_lo", "uif_median_hi", "uif_p95", "uif_p95_lo",
+                 "uif_p95_hi", "uif_p5", "uif_max", "unreachable", "pass_kappa_o", "pass_kappa_o_lo",
+                 "pass_kappa_o_hi", "kappa_cert", "eps", "holdout", "holdout_lo", "holdout_hi", "criterion_draws",
+                 "uif_median_sub", "uif_median_half", "uif_median_double", "resolution", "deterministic", "cell_id")

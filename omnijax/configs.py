@@ -143,20 +143,6 @@ def rotor_axes(cfg: Configuration, u):
     return jnp.einsum("nkj,j->nk", jnp.asarray(cfg.P, u.dtype), forward(cfg, unit))
 
 
-def rotor_axes_rate(cfg: Configuration, u, u_dot):
-    """d/dt of ``rotor_axes`` (4, 3) for servo rates in ``u_dot`` (closed form, chain rule on
-    the v-structure: d(sin b)/dt = cos b b', ...)."""
-    b, bd = u[4:8], u_dot[4:8]
-    sb, cb = jnp.sin(b), jnp.cos(b)
-    if cfg.nv == 8:
-        d_unit = jnp.concatenate([cb * bd, -sb * bd])
-    else:
-        g, gd = u[8:12], u_dot[8:12]
-        sg, cg = jnp.sin(g), jnp.cos(g)
-        d_unit = jnp.concatenate([cb * bd, -sb * sg * bd + cb * cg * gd, -sb * cg * bd - cb * sg * gd])
-    return jnp.einsum("nkj,j->nk", jnp.asarray(cfg.P, u.dtype), d_unit)
-
-
 def arms(p: Params):
     """r_n, CoG to rotor n, (4, 3): [l,0,e], [-l,0,e], [0,-l,e], [0,l,e]."""
     d = jnp.asarray(ARM_DIR, dtype=p.l.dtype)

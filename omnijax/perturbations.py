@@ -180,9 +180,11 @@ def normalize(specs, where: str = "perturbations", e_nominal: float = 0.05) -> l
             elif key == "airspeed" and not val > 0:
                 raise ValueError(f"{w}.airspeed: expected a positive speed in m/s, got {val!r}")
             opts[key] = val
-        if "sign" in spec and opts.get("direction") == "random":
-            raise ValueError(f"{w}.sign: has no meaning with direction: random (the direction is drawn); "
-                             "use direction: axes to fix the signs")
+        if opts.get("direction") == "random":
+            if "sign" in spec:
+                raise ValueError(f"{w}.sign: has no meaning with direction: random (the direction is drawn); "
+                                 "use direction: axes to fix the signs")
+            opts.pop("sign")
         default_mag = READING_DEFAULTS.get((name, opts.get("reading")), kind.default)
         mag = spec.get("magnitude", default_mag if default_mag is not None else e_nominal)
         lo, hi, _, sd, normal = _dist(mag, f"{w}.magnitude")

@@ -14,6 +14,51 @@ def body_rate(x):
     return frames.W(x[3:6]) @ x[9:12]
 
 
+def _unit_axes(cfg, u, u_dot):
+    """(``configs.forward`` with omega = 1, its time derivative for servo rates u_dot): one sin/cos
+    per servo angle."""
+    b = u[4:8]
+    sb, cb = jnp.sin(b), jnp.cos(b)
+    bd = u_dot[4:8]
+    if cfg.nv == 8:
+        return jnp.concatenate([sb, cb]), jnp.concatenate([cb * bd, -sb * bd])
+    g, gd = u[8:12], u_dot[8:12]
+    sg, cg = jnp.sin(g), jnp.cos(g)
+    unit = jnp.concatenate([sb, cb * sg, cb * cg])
+    rate = jnp.concatenate([cb * bd, -sb * sg * bd + cb * cg * gd, -sb * cg * bd - cb * sg * gd])
+    return unit, rate
+
+
+def actuation(cfg, p: Params, Gb, u, u_dot):
+    """What the actuators do to the body at one instant, independent of the body's state:
+    (wrench G_b v(u) (6,), rotor momentum h (3,), its rate dh/dt (3,)), body axes.
+
+    h = sum_n J_r s_n omega_n a_n, dh/dt = sum_n J_r s_n (omega_n' a_n + omega_n a_n'), with a_n the
+    rotor axis (``configs.rotor_axes``) and s_n its spin sign; one sin/cos per servo angle."""
+    unit, unit_rate = _unit_axes(cfg, u, u_dot)
+    om, om_d = u[0:4], u_dot[0:4]
+    w2 = jnp.concatenate([om * om] * (cfg.nv // 4))
+    wrench = _matvec(Gb, w2 * unit)
+    axes, axes_dot = _select(cfg, unit), _select(cfg, unit_rate)
+    s = jnp.asarray(configs.SPIN_SIGN, dtype=u.dtype)
+    h = p.J_r * ((s * om)[:, None] * axes).sum(axis=0)
+    h_dot = p.J_r * ((s * om_d)[:, None] * axes + (s * om)[:, None] * axes_dot).sum(axis=0)
+    return wrench, h, h_dot
+
+
+def _select(cfg, vec):
+    """(4, 3): the components of ``vec`` (nv,) that ``cfg.axis_map`` places on each rotor axis,
+    P[n] vec by static indexing (no batched dot in the hot path)."""
+    z = jnp.zeros((), vec.dtype)
+    return jnp.stack([jnp.stack([jnp.sign(i) * vec[abs(i) - 1] if i else z for i in comps])
+                      for comps in cfg.axis_map])
+
+
+def _matvec(M, v):
+    """M @ v for a small static shape, unrolled into elementwise products (one fusion under vmap)."""
+    return sum(M[:, j] * v[j] for j in range(v.shape[0]))
+
+
 def rotor_momentum(cfg, p: Params, u):
     """Angular momentum of the propellers in body axes, sum_n J_r s_n omega_n a_n (3,), with a_n
     the rotor axis and s_n its spin sign."""
@@ -22,23 +67,15 @@ def rotor_momentum(cfg, p: Params, u):
     return p.J_r * (spin[:, None] * axes).sum(axis=0)
 
 
-def rotor_momentum_rate(cfg, p: Params, u, u_dot):
-    """dh/dt in body axes, sum_n J_r s_n (omega_n' a_n + omega_n a_n'), (3,): rotors speeding
-    up, and rotor axes turning with the servos."""
-    axes = configs.rotor_axes(cfg, u)
-    axes_dot = configs.rotor_axes_rate(cfg, u, u_dot)
-    s = jnp.asarray(configs.SPIN_SIGN, dtype=u.dtype)
-    return p.J_r * ((s * u_dot[0:4])[:, None] * axes + (s * u[0:4])[:, None] * axes_dot).sum(axis=0)
-
-
 def gyroscopic_moment(cfg, p: Params, x, u, u_dot):
     """The propellers' full reaction on the body, -(omega_B x h + dh/dt) (3,), body axes.
 
     From the total angular momentum J omega_B + h of body plus rotors (rotor inertia J_r about
     the spin axis only): d/dt (J omega_B + h) + omega_B x (J omega_B + h) = M_ext. ``u_dot`` holds
-    the rotor accelerations and servo rates (from the actuator model)."""
-    h = rotor_momentum(cfg, p, u)
-    return -(frames.cross(body_rate(x), h) + rotor_momentum_rate(cfg, p, u, u_dot))
+    the rotor accelerations and servo rates (from the actuator model). The rollout applies the
+    same terms inside ``state_derivative_actuated``."""
+    _, h, h_dot = actuation(cfg, p, configs.G_b(cfg, p), u, u_dot)
+    return -(frames.cross(body_rate(x), h) + h_dot)
 
 
 def accelerations_from_wrench(p: Params, x, wrench_B, a_d=None):
@@ -54,22 +91,30 @@ def accelerations_from_wrench(p: Params, x, wrench_B, a_d=None):
     return acc if a_d is None else acc + a_d
 
 
-def accelerations(cfg, p: Params, x, u, a_d=None, u_dot=None):
-    """x_ddot (6,) from actuator values u (eq. dyn, with a_d of eq. dyn disturb); with the
-    propellers' gyroscopic reaction when ``u_dot`` (actuator rates) is given."""
-    wr = configs.wrench(cfg, p, u)
-    if u_dot is not None:
-        wr = wr.at[3:6].add(gyroscopic_moment(cfg, p, x, u, u_dot))
-    return accelerations_from_wrench(p, x, wr, a_d)
+def accelerations(cfg, p: Params, x, u, a_d=None, u_dot=None, M_d=None):
+    """x_ddot (6,) from actuator values u (eq. dyn, with a_d of eq. dyn disturb): the rollout's own
+    ``state_derivative_actuated``; with the propellers' gyroscopic reaction when ``u_dot``
+    (actuator rates) is given, without it otherwise."""
+    z3, z6 = jnp.zeros(3, x.dtype), jnp.zeros(6, x.dtype)
+    wrench, h, h_dot = actuation(cfg, p, configs.G_b(cfg, p), u, jnp.zeros_like(u) if u_dot is None else u_dot)
+    if u_dot is None:
+        h, h_dot = z3, z3
+    return state_derivative_actuated(p, x, (wrench, h, h_dot), z6 if a_d is None else a_d,
+                                     z3 if M_d is None else M_d)[6:12]
 
 
-def state_derivative_u(cfg, p: Params, Gb, x, u, u_dot, a_d, M_d):
-    """x_dot for actuator values u and rates u_dot at one instant (the rollout's RK4 stages):
-    body wrench G_b v(u) (``Gb`` = G_b of ``p``, precomputed), the propellers' gyroscopic
-    reaction, the external torque M_d (body axes) and the disturbance a_d (eq. dyn disturb)."""
-    wr = Gb @ configs.forward(cfg, u)
-    moment = wr[3:6] + gyroscopic_moment(cfg, p, x, u, u_dot) + M_d
-    return jnp.concatenate([x[6:12], accelerations_from_wrench(p, x, jnp.concatenate([wr[0:3], moment]), a_d)])
+def state_derivative_actuated(p: Params, x, act, a_d, M_d):
+    """x_dot given ``act`` = ``actuation(...)`` (wrench, h, dh/dt): the rigid body with the
+    propellers' full reaction -(omega_B x h + dh/dt) and the external torque M_d (eq. orient dyn)."""
+    wrench, h, h_dot = act
+    o, od = x[3:6], x[9:12]
+    R = frames.R_O(o)
+    p_dd = R.T @ (wrench[0:3] / p.m) + jnp.array([0.0, 0.0, -1.0], dtype=x.dtype) * p.g
+    w = frames.W(o) @ od
+    moment = wrench[3:6] + M_d - frames.cross(w, h) - h_dot
+    alpha_B = (moment - frames.cross(w, p.J * w)) / p.J
+    o_dd = frames.W_inv(o) @ (alpha_B - frames.W_dot_odot(o, od))
+    return jnp.concatenate([x[6:12], p_dd + a_d[0:3], o_dd + a_d[3:6]])
 
 
 def rotor_exchange(cfg, p: Params, x, u_before, u_after):

@@ -4,7 +4,9 @@
 (``TABLES[name](df)``: a DataFrame, or (DataFrame, text)), writes ``DIR/_report.md``,
 ``DIR/_table.parquet`` and figures under ``DIR/_figures/`` (PNG, matplotlib Agg), and returns
 (table, markdown). Nothing is simulated. The label columns that identify a cell are in
-``df.attrs["label_columns"]``.
+``df.attrs["labels"]`` (also ``"label_columns"``). The metrics report's figures count every
+draw, failed ones included: ``failure_rate.png`` (per cell, by status) and
+``rms_pos_ecdf.png`` (per cell, an ECDF over all draws that a failed draw never reaches).
 """
 from __future__ import annotations
 
@@ -18,56 +20,108 @@ QUANTILES = (("median", 0.5), ("p5", 0.05), ("p95", 0.95))
 
 
 def _labels(df) -> list[str]:
-    return [c for c in df.attrs.get("label_columns") or ["cell_id"] if c in df.columns]
+    got = df.attrs.get("labels") or df.attrs.get("label_columns") or ["cell_id"]
+    return [c for c in got if c in df.columns]
 
 
 def metrics_table(df: pd.DataFrame) -> pd.DataFrame:
-    """Per cell: draws by status, and median / p5 / p95 of rms_pos, rms_att_deg, npcf over the
-    draws with status ok (a failed draw keeps its metrics from before the failure)."""
+    """Per cell: draws by status, the failure fraction, and median / p5 / p95 of rms_pos,
+    rms_att_deg, npcf over the draws with status ok (a failed draw did not fly the whole
+    flight: its whole-flight metrics are null)."""
     from .metrics import STATUS_NAMES
 
     by = _labels(df)
-    groups = df.groupby(by, sort=False, dropna=False)
+    groups = df.groupby(by, sort=False, dropna=False, observed=True)
     out = groups.size().rename("draws").to_frame()
-    status = df.groupby(by + ["status_name"], sort=False, dropna=False).size().unstack(fill_value=0)
+    status = df.groupby(by + ["status_name"], sort=False, dropna=False, observed=True).size().unstack(fill_value=0)
     for name in STATUS_NAMES.values():
-        out[name] = status[name] if name in status else 0
-    ok = df[df["status_name"] == "ok"].groupby(by, sort=False, dropna=False)
+        out[name] = status[name].reindex(out.index, fill_value=0) if name in status else 0
+    out["failed_frac"] = 1.0 - out["ok"] / out["draws"]
+    ok = df[df["status_name"] == "ok"].groupby(by, sort=False, dropna=False, observed=True)
     for m in METRICS:
         for qname, q in QUANTILES:
-            out[f"{m}_{qname}"] = ok[m].quantile(q) if len(ok) else math.nan
+            out[f"{m}_{qname}"] = ok[m].quantile(q).reindex(out.index) if len(ok) else math.nan
     return out.reset_index()
 
 
+def _cell_names(df, table) -> list[str]:
+    by = _labels(df)
+    shown = [c for c in by if c != "cell_id" and df[c].nunique() > 1] or ["cell_id"]
+    return [", ".join(f"{c}={row[c]}" if c == "kappa" else str(row[c]) for c in shown)
+            for _, row in table.iterrows()]
+
+
 def metrics_figure(df: pd.DataFrame, table: pd.DataFrame, path: Path) -> list[Path]:
-    """A box plot of rms_pos per cell (ok draws), one box per cell in table order."""
+    """Two figures that count every draw, failed ones included: the failure rate per cell
+    (stacked by status), and per cell the ECDF of rms_pos in which a failed draw counts as
+    never reaching any error (so each curve tops out at the cell's ok fraction)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import numpy as np
+
+    from .metrics import STATUS_NAMES
+
+    names = _cell_names(df, table)
+    n = len(table)
+    written = []
+
+    fig, ax = plt.subplots(figsize=(10.0, 0.32 * n + 1.8))
+    y = np.arange(n)
+    left = np.zeros(n)
+    colors = {"diverged": "tab:red", "singular_attitude": "tab:purple", "non_finite": "tab:gray"}
+    for status in list(STATUS_NAMES.values())[1:]:
+        frac = (table[status] / table["draws"]).to_numpy(dtype=float) if status in table else np.zeros(n)
+        ax.barh(y, frac, left=left, color=colors.get(status), label=status)
+        left += frac
+    for i, v in enumerate(left):
+        ax.text(min(v, 1.0) + 0.01, i, f"{v:.0%}", va="center", fontsize=8)
+    ax.set_yticks(y, names, fontsize=8)
+    ax.invert_yaxis()
+    ax.set_xlim(0, 1.12)
+    ax.set_xlabel("fraction of draws that failed")
+    ax.set_title("failure rate per cell")
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    ax.grid(True, axis="x", alpha=0.3)
+    fig.tight_layout()
+    written.append(Path(path) / "failure_rate.png")
+    fig.savefig(written[-1], dpi=120)
+    plt.close(fig)
 
     by = _labels(df)
-    shown = [c for c in by if c != "cell_id" and df[c].nunique() > 1] or ["cell_id"]
-    ok = df[df["status_name"] == "ok"]
-    data, names = [], []
-    for _, row in table.iterrows():
-        sel = (ok[by] == row[by]).all(axis=1)
-        data.append(ok.loc[sel, "rms_pos"].to_numpy())
-        names.append("\n".join(str(row[c]).replace("+", "+\n") for c in shown))
-    fig, ax = plt.subplots(figsize=(min(24.0, max(4.0, 0.9 * len(data) + 2)), 4.5))
-    ax.boxplot([d if len(d) else [math.nan] for d in data], tick_labels=names)
-    ax.tick_params(axis="x", labelsize=8, labelrotation=90 if len(data) > 12 else 0)
-    ax.set_ylabel("rms position error [m]")
-    ax.set_title("rms_pos per cell (ok draws)")
-    positive = [v for d in data for v in d if v > 0]
-    if positive and max(positive) > 20 * min(positive):
-        ax.set_yscale("log")
-    ax.grid(True, axis="y", alpha=0.3)
+    fig, ax = plt.subplots(figsize=(11, 5))
+    positive = df.loc[(df["status_name"] == "ok") & (df["rms_pos"] > 0), "rms_pos"]
+    x_right = float(positive.max()) * 1.5 if len(positive) else 1.0
+    for name, (_, row) in zip(names, table.iterrows()):
+        sel = (df[by] == row[by]).all(axis=1)
+        draws = df.loc[sel]
+        vals = np.sort(draws.loc[draws["status_name"] == "ok", "rms_pos"].to_numpy(dtype=float))
+        total = len(draws)
+        if not total:
+            continue
+        if len(vals):
+            x = np.repeat(vals, 2)[1:]
+            yv = np.repeat(np.arange(1, len(vals) + 1) / total, 2)[:-1]
+            line, = ax.plot(np.r_[vals[0], x], np.r_[0.0, yv], lw=1.3, label=f"{name} ({len(vals)}/{total} ok)")
+            ax.hlines(len(vals) / total, vals[-1], x_right, colors=line.get_color(), lw=0.8, ls=":")  # plateau
+        else:
+            ax.plot([], [], label=f"{name} (0/{total} ok)")
+    if len(positive) and positive.max() > 20 * positive.min():
+        ax.set_xscale("log")
+    if len(positive):
+        ax.set_xlim(float(positive.min()) * 0.8, x_right)
+    ax.set_ylim(0, 1.02)
+    ax.set_xlabel("rms position error [m]")
+    ax.set_ylabel("fraction of all draws (failed draws never reach the curve)")
+    ax.set_title("ECDF of rms_pos per cell, failures counted")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
-    out = Path(path) / "rms_pos.png"
-    fig.savefig(out, dpi=120)
+    written.append(Path(path) / "rms_pos_ecdf.png")
+    fig.savefig(written[-1], dpi=120)
     plt.close(fig)
-    return [out]
+    return written
 
 
 def _npcf(df):
@@ -90,6 +144,20 @@ def _uif_figure(df, table, path):
     return [out]
 
 
+def _sensitivity(df):
+    from .sensitivity import sensitivity_table
+
+    return sensitivity_table(df)
+
+
+def _sensitivity_figure(df, table, path):
+    from .sensitivity import sensitivity_figure
+
+    out = Path(path) / "sobol.png"
+    sensitivity_figure(table, out)
+    return [out]
+
+
 def _npcf_figure(df, table, path):
     from . import power
 
@@ -100,8 +168,8 @@ def _npcf_figure(df, table, path):
     return [out]
 
 
-TABLES = {"metrics": metrics_table, "npcf": _npcf, "uif": _uif}
-FIGURES = {"metrics": metrics_figure, "npcf": _npcf_figure, "uif": _uif_figure}
+TABLES = {"metrics": metrics_table, "npcf": _npcf, "uif": _uif, "sensitivity": _sensitivity}
+FIGURES = {"metrics": metrics_figure, "npcf": _npcf_figure, "uif": _uif_figure, "sensitivity": _sensitivity_figure}
 
 
 def _cell(v) -> str:
@@ -150,8 +218,9 @@ def report(folder, table: str | None = None, figures: bool = True) -> tuple[pd.D
         "uif" if sweep.get("mode") == "bisect" else "metrics")
     if name not in TABLES:
         raise SweepError(f"unknown report table {name!r}; expected one of {sorted(TABLES)}")
-    if name == "uif" and sweep.get("mode") != "bisect":
-        raise SweepError(f"{folder}: the uif table needs a sweep of mode bisect (this one is "
+    needs = {"uif": "bisect", "sensitivity": "sensitivity"}.get(name)
+    if needs and sweep.get("mode") != needs:
+        raise SweepError(f"{folder}: the {name} table needs a sweep of mode {needs} (this one is "
                          f"{sweep.get('mode', 'unknown')}); try --table metrics")
     try:
         result = TABLES[name](df)

@@ -15,7 +15,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from . import actuators, configs, control, frames, metrics, perturbations, plant, trajectories
+from . import actuators, configs, control, metrics, perturbations, plant, trajectories
 from .configs import Configuration
 from .integrate import rk4_step_inputs, simpson
 from .params import Params
@@ -167,9 +167,8 @@ def rollout(sim: Sim, cell: CellInputs, kappa, key, quantiles=None):
     carry = Carry(x0, ctrl.init(model), act0, u0, u_last0, jnp.bool_(False), metrics.acc_init(nu, f),
                   jnp.int32(metrics.OK), jnp.asarray(jnp.inf, f))
 
-    def f_x(xx, inputs, a_d):
-        u, u_dot = inputs
-        return plant.state_derivative_u(cfg, draw.plant, Gb_true, xx, u, u_dot, a_d, draw.M_d)
+    def f_x(xx, act, a_d):
+        return plant.state_derivative_actuated(draw.plant, xx, act, a_d, draw.M_d)
 
     def plant_step(state, j):
         x, act, acc, u_cmd, u_last, sat_any = state
@@ -181,7 +180,10 @@ def rollout(sim: Sim, cell: CellInputs, kappa, key, quantiles=None):
         u_start = actuators.applied(draw.act, y_start, yd0)[0]
         x = plant.rotor_exchange(cfg, draw.plant, x, u_last, u_start)
         a_d = disturbance(sim, draw, j)
-        x = rk4_step_inputs(lambda xx, inp: f_x(xx, inp, a_d), x, dt, (u0_, ud0), (uh, udh), (u1, ud1))
+        # What the actuators do at the three stage times does not depend on the body's state.
+        act0, act_h, act1 = (plant.actuation(cfg, draw.plant, Gb_true, u, ud)
+                             for u, ud in ((u0_, ud0), (uh, udh), (u1, ud1)))
+        x = rk4_step_inputs(lambda xx, act: f_x(xx, act, a_d), x, dt, act0, act_h, act1)
         sat = s0 | sh | s1
         acc = metrics.add(acc, power=simpson(metrics.pcf_integrand(u0_[0:4]), metrics.pcf_integrand(uh[0:4]),
                                              metrics.pcf_integrand(u1[0:4]), dt))

@@ -37,7 +37,7 @@ def test_reference_tracks_maneuver3(dtype):
 
 
 @pytest.mark.skipif(not CF_PYTHON.exists(),
-                    reason="crazyflow venv missing: run benchmarks/setup_crazyflow.sh (CI does)")
+                    reason="crazyflow peer benchmark is opt-in: bash benchmarks/setup_crazyflow.sh builds its venv")
 def test_crazyflow_bench_tiny(tmp_path):
     out = tmp_path / "cf.json"
     subprocess.run([str(CF_PYTHON), str(BENCH / "crazyflow_bench.py"), "--batches", "2",

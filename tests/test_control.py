@@ -110,10 +110,12 @@ def test_control_rate_zero_order_hold():
 
 
 def test_saturation_fraction_reported():
-    sim = rollout.make_sim("hedral", "smc", duration=2.0, dt=1e-3)
+    """1.5 s: with these bounds the draw diverges at 1.98 s, and a failed draw reports no
+    whole-flight fraction (NaN)."""
+    sim = rollout.make_sim("hedral", "smc", duration=1.5, dt=1e-3)
     res = runner.run_draws(sim, runner.make_cell(sim, "m3", omega_max=650.0, angle_max_deg=5.0), 0, np.arange(2),
                            chunk=2)
-    assert res["sat_omega_frac"][0] > 0.1 and res["sat_angle_frac"][0] > 0.1
+    assert res["status"][0] == 0 and res["sat_omega_frac"][0] > 0.1 and res["sat_angle_frac"][0] > 0.1
     free = runner.run_draws(sim, runner.make_cell(sim, "m3"), 0, np.arange(2), chunk=2)
     assert free["sat_omega_frac"][0] == 0.0 and free["sat_angle_frac"][0] == 0.0
 

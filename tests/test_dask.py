@@ -1,13 +1,16 @@
-"""Scale-out: the parts of a sweep sent to a Dask cluster (LocalCluster on loopback) give the
-same rows as the local executor; the CLI's --scheduler reaches the same code."""
+"""Scale-out: the parts of a sweep sent to a Dask cluster (LocalCluster on loopback, one thread
+per worker) give the same rows as the local executor; the CLI's --scheduler and
+--scheduler-file reach the same code; workers are checked for the omnijax version."""
+import json
 import textwrap
 
 import pandas as pd
 import pytest
+from sweep_files import TINY, rows
 
 from omnijax import cli, sweep
+from omnijax.sweep import executors
 from omnijax.sweep.schema import SweepError
-from sweep_files import TINY, rows
 
 distributed = pytest.importorskip("distributed")
 
@@ -33,8 +36,31 @@ def test_dask_rows_equal_local_rows(tmp_path, cluster, capsys):
     assert sorted(p.name for p in (tmp_path / "dask" / "parts").iterdir()) == sorted(
         p.name for p in (local / "parts").iterdir())
     assert (tmp_path / "dask" / "_report.md").exists()
+    # the same through a scheduler file (what `dask scheduler --scheduler-file` writes)
+    sched = tmp_path / "sched.json"
+    sched.write_text(json.dumps({"type": "Scheduler", "address": cluster.scheduler_address}))
+    assert cli.main(["sweep", str(src), "--out", str(tmp_path / "file"), "--scheduler-file", str(sched),
+                     "--quiet", "--retries", "1"]) == 0
+    pd.testing.assert_frame_equal(rows(tmp_path / "file"), rows(local))
 
 
-def test_unreachable_scheduler_is_one_clear_error():
+def test_workers_are_checked(cluster):
+    ex = executors.DaskExecutor(cluster.scheduler_address, retries=3)
+    try:
+        assert ex.retries == 3
+        seen = ex.check_workers()
+        assert len(seen) == 1 and next(iter(seen.values())) == executors.worker_versions()
+        assert set(ex.client.nthreads().values()) == {1}  # one thread per worker process
+    finally:
+        ex.close()
+    with pytest.raises(SweepError, match=r"another omnijax version than this driver \(0\.1\.0\): tcp://w1: 9\.9"):
+        executors.compare_versions({"tcp://w1": {"omnijax": "9.9", "jax": "0.1"}}, {"omnijax": "0.1.0", "jax": "0.1"})
+    notes = executors.compare_versions({"w": {"omnijax": "0.1.0", "jax": "0.0.1"}}, {"omnijax": "0.1.0", "jax": "9"})
+    assert notes == ["Dask workers run jax 0.0.1, this driver 9: rows may differ in the last digits from a local run"]
+
+
+def test_unreachable_scheduler_is_one_clear_error(tmp_path):
     with pytest.raises(SweepError, match="cannot reach the Dask scheduler at 'tcp://127.0.0.1:9'"):
         sweep.DaskExecutor("tcp://127.0.0.1:9", timeout=1)
+    with pytest.raises(SweepError, match="one of the two"):
+        sweep.DaskExecutor()

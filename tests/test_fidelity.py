@@ -80,6 +80,15 @@ def test_actuator_jump_exchanges_momentum_with_the_body():
     assert float(jnp.max(jnp.abs(y - x))) > 1e-3
 
 
+def test_lag_free_rotor_jumps_are_counted_once_in_the_rollout():
+    """With the gyroscopic kind and no actuator lag, each command jump moves momentum from the rotors
+    to the body once (``plant.rotor_exchange``), not again as a rate: the flight does not depend
+    on the plant step (a rate counted at the stage times would grow as 1/dt)."""
+    spec = ["gyroscopic"]
+    a, b = (_tilt_m3(dt, spec, 1.0) for dt in (1e-3, 2.5e-4))
+    assert a == pytest.approx(b, rel=1e-5) and a > 1e-3
+
+
 # -- actuators inside the integrator ---------------------------------------------------------
 
 @pytest.mark.parametrize("tau,rate", [(0.01, math.inf), (0.01, 20.0), (0.0, 20.0), (0.0, math.inf), (1e-4, 2e3)])
@@ -158,10 +167,11 @@ def test_float32_and_float64_power_agree_over_a_long_flight():
 # -- honest rows -----------------------------------------------------------------------------
 
 def test_failed_rows_have_no_whole_flight_metric():
+    """BLDC errors of 4-10 %: at kappa = 1 the draws diverge, at kappa = 10 they fly."""
     cell = {"config": "hedral", "controller": "smc", "maneuver": "m3", "seed": 1,
-            "sim": {"duration": 6.0, "eval_start": 4.0}, "perturbations": [{"kind": "bldc_error",
-                                                                            "magnitude": {"uniform": [0.0, 0.12]}}]}
-    df = engine.run_chunk(cell, np.arange(4))
+            "sim": {"duration": 6.0, "eval_start": 4.0}, "perturbations": ["bldc_error"]}
+    sim, inputs = engine.build(cell)
+    df = engine.rows(cell, runner.run_draws(sim, inputs, 1, np.arange(4), kappa=[1.0, 10.0, 1.0, 10.0], chunk=4))
     bad, good = df[df.status_name != "ok"], df[df.status_name == "ok"]
     assert len(bad) and len(good), df.status_name.value_counts()
     metric_cols = [c for c in metrics.WHOLE_FLIGHT if c in df]
@@ -169,7 +179,7 @@ def test_failed_rows_have_no_whole_flight_metric():
     assert bad[metric_cols].isna().all().all()
     assert good[metric_cols].notna().all().all()
     assert good["fail_time"].isna().all() and bad["fail_time"].notna().all()
-    assert (bad["flown_time"] < 6.0).all() and (good["flown_time"] == pytest.approx(6.0))
+    assert (bad["flown_time"] < 6.0).all() and np.allclose(good["flown_time"].astype(float), 6.0)
 
 
 # -- the paper's uncertainties, read with care -----------------------------------------------
@@ -253,7 +263,7 @@ def test_dryden_gusts_reach_the_plant_with_their_intensity():
 
 @pytest.mark.parametrize("spec,match", [
     ({"kind": "random_disturbance", "direction": "up"}, r"direction: expected one of \['axes', 'random'\]"),
-    ({"kind": "random_disturbance", "sign": "positive"}, "sign: has no meaning with direction: random"),
+    ({"kind": "random_disturbance", "sign": "negative"}, "sign: has no meaning with direction: random"),
     ({"kind": "servo_error", "reading": "bias"}, r"reading: expected one of \['gain', 'offset'\]"),
     ({"kind": "bldc_error", "on": "torque"}, r"on: expected one of \['speed', 'thrust'\]"),
     ({"kind": "servo_delay", "reading": "slew"}, r"reading: expected one of \['slew_rate', 'lag', 'transport'\]"),

@@ -22,21 +22,31 @@ def frame(res):
 SAMPLED = ("m_plant", "bldc_gain_1", "servo_gain_3", "xi_const_x", "xi_rand_mean_y", "tau_servo", "e_plant")
 
 
+CALM = [k for k in ALL if k not in ("bldc_error", "servo_delay", "gyroscopic")]
+
+
 @pytest.mark.parametrize("dtype,rtol", [(jnp.float32, 1e-5), (F64, 1e-11)])
 def test_same_rows_across_chunk_sizes(dtype, rtol):
-    """The sampled perturbations are bit-identical; the metrics agree to ``rtol``: XLA compiles a
-    different loop for each batch shape (vector body vs scalar tail), and float32 sin/tanh and
-    fused multiply-adds may round differently in the last bit (observed: 1e-6 relative)."""
+    """The sampled perturbations are bit-identical for every kind; the metrics agree to ``rtol``:
+    XLA compiles a different loop for each batch shape (vector body vs scalar tail), and sin/tanh
+    and fused multiply-adds may round differently in the last bit (observed: 1e-6 relative in
+    float32). The metrics are compared on draws that fly smoothly: with BLDC errors, the lag-free
+    gyroscopic reaction or the
+    servo slew limit at kappa = 1 most draws chatter or diverge (command total variation up to
+    9e4 deg/s), a sliding-mode switch that amplifies any last-bit difference (7 % in chatter_beta,
+    in float64 too): that is the dynamics, not the bookkeeping."""
     sim = short()
-    cell = runner.make_cell(sim, "m3", perturbations_spec=ALL, dtype=dtype)
     draws = np.arange(5, 25)
-    runs = [frame(runner.run_draws(sim, cell, 7, draws, chunk=c)) for c in (1, 7, 1024)]
-    for r in runs[1:]:
-        np.testing.assert_array_equal(r["status"], runs[0]["status"])
-        for k in SAMPLED:
-            np.testing.assert_array_equal(r[k], runs[0][k], err_msg=k)
-        for k in runs[0]:
-            np.testing.assert_allclose(r[k], runs[0][k], rtol=rtol, atol=rtol * 1e-2, err_msg=k)
+    for spec, compare in ((ALL, False), (CALM, True)):
+        cell = runner.make_cell(sim, "m3", perturbations_spec=spec, dtype=dtype)
+        runs = [frame(runner.run_draws(sim, cell, 7, draws, chunk=c)) for c in (1, 7, 1024)]
+        for r in runs[1:]:
+            for k in SAMPLED:
+                np.testing.assert_array_equal(r[k], runs[0][k], err_msg=k)
+            if compare:
+                np.testing.assert_array_equal(r["status"], runs[0]["status"])
+                for k in runs[0]:
+                    np.testing.assert_allclose(r[k], runs[0][k], rtol=rtol, atol=rtol * 1e-2, err_msg=k)
 
 
 def test_same_rows_on_one_and_two_devices():

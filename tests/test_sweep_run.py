@@ -1,5 +1,6 @@
 """Running a sweep into a folder: parts, manifest, metadata, atomic writes, the folder rules
-(overwrite protection, resume) and a killed run resumed to the same rows."""
+(overwrite protection, resume), where a sweep file may write, shards, and a killed run
+resumed to the same rows."""
 import json
 import os
 import signal
@@ -11,12 +12,13 @@ from pathlib import Path
 import pandas as pd
 import pyarrow.parquet as pq
 import pytest
+from sweep_files import ROOT, TINY, rows, write
 
 from omnijax import sweep
 from omnijax.sweep import io
 from omnijax.sweep.executors import LocalExecutor
 from omnijax.sweep.schema import SweepError
-from sweep_files import ROOT, TINY, rows, write
+
 
 def load(tmp_path, text=TINY, name="tiny.yaml"):
     path = write(tmp_path, text, name)
@@ -48,9 +50,9 @@ def test_parts_manifest_and_metadata(done):
     assert sorted(p.name for p in (folder / "parts").iterdir()) == [
         f"c000{c}-0000{k}.parquet" for c in range(2) for k in range(3)]
     assert len(df) == 10 and df.groupby("cell_id").draw.apply(list).tolist() == [list(range(5))] * 2
-    assert set(df.perturbation) == {"none", "mass"} and (df.status_name == "ok").all()
+    assert set(df.perturbation) == {"none", "mass(U(-0.1,0.1))"} and (df.status_name == "ok").all()
     assert (df[df.perturbation == "none"].m_plant == 1.0).all()
-    assert df[df.perturbation == "mass"].m_plant.between(0.9, 1.1).all() and df.m_plant.nunique() == 6
+    assert df[df.perturbation != "none"].m_plant.between(0.9, 1.1).all() and df.m_plant.nunique() == 6
     man = json.loads((folder / "_sweep.json").read_text())
     import jax
 
@@ -58,10 +60,12 @@ def test_parts_manifest_and_metadata(done):
 
     assert man["hash"] == io.sweep_hash(sw) and man["sweep"] == sw and man["complete"] is True
     assert (man["omnijax_version"], man["jax_version"]) == (omnijax.__version__, jax.__version__)
-    assert man["label_columns"] == ["cell_id", "config", "controller", "maneuver", "perturbation"]
+    assert man["labels"] == man["label_columns"] == ["cell_id", "config", "controller", "maneuver", "perturbation"]
+    assert man["categories"]["perturbation"] == ["none", "mass(U(-0.1,0.1))"]
     meta = io.part_metadata(folder / "parts" / "c0001-00002.parquet")
     assert meta["sweep_hash"] == man["hash"] and meta["sweep"] == sw and meta["version"] == omnijax.__version__
     assert meta["jax_version"] == jax.__version__ and meta["draws"] == [4, 5] and meta["cell"]["cell_id"] == "c0001"
+    assert meta["devices"] == jax.local_device_count()
     assert meta["cell"]["perturbations"] == [{"kind": "mass", "magnitude": {"uniform": [-0.1, 0.1]}}]
     assert len(sweep.read(folder)) == len(sweep.read(folder / "parts")) == 10
 
@@ -69,7 +73,9 @@ def test_parts_manifest_and_metadata(done):
 def test_padded_last_part_has_the_same_rows(done):
     sw, src, folder, df = done
     shifted = sweep.run_part(sweep.cells(sw)[1], 3, 5, 2)  # draws 3, 4 in one batch; the part held 4 + padding
-    pd.testing.assert_frame_equal(shifted, df[(df.cell_id == "c0001") & (df.draw >= 3)].reset_index(drop=True))
+    stored = df[(df.cell_id == "c0001") & (df.draw >= 3)].reset_index(drop=True)
+    plain = lambda d: d.astype({c: str for c in d.select_dtypes(["category", "object", "string"]).columns})  # noqa: E731
+    pd.testing.assert_frame_equal(plain(shifted), plain(stored))
 
 
 def test_same_sweep_needs_resume_or_force(done):
@@ -187,7 +193,7 @@ def test_killed_sweep_resumes_to_the_same_rows(tmp_path):
         pq.read_table(p)  # every part written is whole
     again = cli("sweep", str(src), "--out", str(killed), "--quiet")
     out, err = again.communicate(timeout=240)
-    assert again.returncode == 2 and "--resume" in err and "Traceback" not in err, err
+    assert again.returncode == 1 and "--resume" in err and "Traceback" not in err, err  # refused: a runtime failure
     again = cli("sweep", str(src), "--out", str(killed), "--resume", "--quiet")
     out, err = again.communicate(timeout=240)
     assert again.returncode == 0, err
@@ -211,3 +217,81 @@ def test_parts_get_one_schema(tmp_path):
     assert list(df.columns) == ["cell_id", "draw", "x", "servo_gain_5"]
     assert df.servo_gain_5.isna().tolist() == [True, False] and df.x.tolist() == [1.0, 2.0]
     assert io.part_metadata(parts / "c0000-00000.parquet") == {"sweep_hash": "h"}  # metadata kept
+
+
+def test_rows_types_units_and_nulls(done):
+    """Labels are categoricals with the sweep's categories, units sit in the field metadata,
+    'did not happen' is null (never inf), kappa is the float64 the file gave."""
+    sw, src, folder, _ = done
+    df = sweep.read(folder)
+    assert df.perturbation.dtype == "category" and list(df.perturbation.cat.categories) == ["none", "mass(U(-0.1,0.1))"]
+    assert df.status_name.dtype == "category" and "diverged" in df.status_name.cat.categories
+    assert df.kappa.dtype == "float64" and (df.kappa == 1.0).all()
+    assert df.attrs["labels"] == ["cell_id", "config", "controller", "maneuver", "perturbation"]
+    part = folder / "parts" / "c0000-00000.parquet"
+    units = io.units(part)
+    assert units["rms_pos"] == "m" and units["rms_att_deg"] == "deg" and units["fail_time"] == "s"
+    assert units["m_plant"] == "kg" and units["kappa"] == "1" and df.attrs["units"]["settling_time"] == "s"
+    table = pq.read_table(part)
+    assert table["fail_time"].null_count == len(table)  # every draw flew: no failure time
+    plain = pd.read_parquet(folder)  # pandas >= 2.1 restores labels and units as attrs
+    assert plain.perturbation.dtype == "category"
+    if plain.attrs:
+        assert plain.attrs["labels"] == df.attrs["labels"] and plain.attrs["units"]["rms_pos"] == "m"
+
+
+def test_labels_carry_non_default_magnitudes():
+    from omnijax.sweep import expand
+
+    raw = {"name": "m", "grid": {"config": ["hedral"], "perturbations": [
+        [], ["mass"], [{"kind": "mass", "magnitude": 0.05}], [{"kind": "mass", "magnitude": 0.1}],
+        [{"kind": "mass", "magnitude": {"uniform": [0.0, 0.1]}}], [{"kind": "bldc_error", "sign": "positive"}],
+        [{"kind": "servo_delay", "magnitude": 0.02, "transport_delay": 0.002}, "inertia"]]}}
+    labels = [c["labels"]["perturbation"] for c in sweep.cells(sweep.check(raw))]
+    assert labels == ["none", "mass", "mass", "mass(0.1)", "mass(U(0.0,0.1))", "bldc_error(sign=positive)",
+                      "servo_delay(0.02,transport_delay=0.002)+inertia"]
+    assert expand.perturbation_label([{"kind": "mass", "magnitude": {"normal": [0.0, 0.01]}}]) == "mass(N(0.0,0.01))"
+
+
+def test_a_sweep_file_cannot_write_outside_the_working_directory(done, tmp_path, monkeypatch):
+    sw, src, _, _ = done
+    work = tmp_path / "work"
+    (work / "results").mkdir(parents=True)
+    outside = tmp_path / "elsewhere"
+    outside.mkdir()
+    (work / "results" / "link").symlink_to(outside, target_is_directory=True)
+    monkeypatch.chdir(work)
+    for output in ("../../elsewhere", str(outside / "x"), "results/link/x", "results/../../elsewhere"):
+        with pytest.raises(SweepError, match=r"outside the working directory .*--out "):
+            sweep.run({**sw, "output": output}, src, progress=False)
+    assert list(outside.iterdir()) == [] and not (work / "results" / "x").exists()
+    # inside (after resolving ..) is fine, and --out may point anywhere
+    folder = sweep.run({**sw, "output": "results/../results/tiny"}, src, progress=False)
+    assert folder == (work / "results" / "tiny").resolve() and len(rows(folder)) == 10
+    assert len(rows(sweep.run(sw, src, out=outside / "x", progress=False))) == 10
+
+
+def test_shards_fill_one_folder_with_the_rows_of_one_run(done, tmp_path):
+    sw, src, folder, df = done
+    out = tmp_path / "sharded"
+    ex = Counting()
+    for i in (3, 1, 2):  # any order, as a job array runs them
+        sweep.run(sw, src, out=out, shard=(i, 3), executor=ex, progress=False)
+        assert json.loads((out / "_sweep.json").read_text())["complete"] is (i == 2)
+    assert sorted(ex.names) == sorted(p.name for p in (folder / "parts").iterdir())  # disjoint, and all
+    assert len(ex.names) == len(set(ex.names)) == 6
+    pd.testing.assert_frame_equal(rows(out), df)
+    ex2 = Counting()
+    sweep.run(sw, src, out=out, shard="2/3", executor=ex2, progress=False)  # a rerun of a shard: nothing left
+    assert ex2.names == []
+    with pytest.raises(SweepError, match="with a shard would remove the parts of the other shards"):
+        sweep.run(sw, src, out=out, shard=(1, 3), force=True, progress=False)
+    from omnijax.sweep.run import parse_shard, plan, shard_parts
+
+    parts = plan(sw, sweep.cells(sw))
+    for n in (1, 2, 4, 7):
+        blocks = [shard_parts(parts, (i, n)) for i in range(1, n + 1)]
+        assert [p for b in blocks for p in b] == parts
+    for bad in ("0/3", "4/3", "1-3", "a/b"):
+        with pytest.raises(SweepError, match="expected i/N with 1 <= i <= N"):
+            parse_shard(bad)

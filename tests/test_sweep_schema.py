@@ -40,7 +40,7 @@ def error(path) -> str:
 def test_base_file_is_valid_and_filled(tmp_path):
     sw = sweep.load(write(tmp_path, BASE))
     assert sw["sim"] == dict(duration=0.5, dt=0.002, control_dt=0.002, eval_start=0.0, disturbance_rate_hz=100.0,
-                             dtype="float32")
+                             dtype="float32", initial="reference")
     assert sw["output"] == "results/tiny" and sw["report"] == {"table": "metrics"} and sw["seed"] == 0
     assert sw["criteria"]["settle_pos"] == 0.01 and sw["limits"]["omega_max"] == 1500.0
     json.dumps(sw)  # JSON-able
@@ -69,7 +69,7 @@ def test_unknown_grid_axis(tmp_path):
     ("seed: true", "seed: expected an integer, got a boolean True"),
     ("seed: -1", "seed: expected an integer >= 0, got -1"),
     ("chunk: [1]", "chunk: expected an integer, got a list [1]"),
-    ("mode: optimize", "mode: expected one of ['simulate', 'bisect'], got 'optimize'"),
+    ("mode: optimize", "mode: expected one of ['simulate', 'bisect', 'sensitivity'], got 'optimize'"),
     ("name: my sweep", "name: expected a name of letters, digits, '_' or '-', got 'my sweep'"),
     ("sim: {duration: long}", "sim.duration: expected a number, got a string 'long'"),
     ("sim: {dtype: float16}", "sim.dtype: expected one of ['float32', 'float64'], got 'float16'"),
@@ -213,18 +213,84 @@ def test_hash_ignores_what_changes_no_row(tmp_path):
 
 
 def test_bisect_mode_keys(tmp_path):
-    text = BASE.replace("draws: 4", "draws: 4\nmode: bisect\nbisect: {kappa_lo: 2, kappa_hi: 1}")
-    assert "bisect.kappa_hi: expected a number > bisect.kappa_lo = 2.0, got 1.0" in error(write(tmp_path, text))
+    text = BASE.replace("draws: 4", "draws: 4\nmode: bisect\nbisect: {kappa_o: 2, kappa_hi: 1}")
+    assert "bisect.kappa_hi: expected a number > bisect.kappa_o = 2.0, got 1.0" in error(write(tmp_path, text))
     text = BASE.replace("draws: 4", "draws: 4\nmode: bisect") + "  kappa: [1.0]\n"
-    assert "grid.kappa: not used with mode: bisect" in error(write(tmp_path, text))
-    for line, expected in [("bisect: {kappa_lo: 0}", "bisect.kappa_lo: expected a number > 0, got 0"),
+    assert "grid.kappa: not used with mode: bisect (the search finds kappa); set bisect.kappa_o" in error(
+        write(tmp_path, text))
+    for line, expected in [("bisect: {kappa_o: 0}", "bisect.kappa_o: expected a number > 0, got 0"),
+                           ("bisect: {kappa_lo: 0.01}", "bisect.kappa_lo: replaced by bisect.kappa_o, the designed "
+                                                        "gain scale (default 1)"),
                            ("bisect: {scan_points: 1}", "bisect.scan_points: expected an integer >= 2, got 1"),
                            ("bisect: {iterations: 2.5}", "bisect.iterations: expected an integer, got float 2.5"),
-                           ("pass: {rms_pos: -1}", "pass.rms_pos: expected a non-negative number or null, got -1"),
-                           ("pass: {rms: 1}", "pass: unknown key(s) ['rms']")]:
+                           ("bisect: {reading: matrix}", "bisect.reading: expected one of ['scalar', 'vector'], "
+                                                         "got 'matrix'"),
+                           ("bisect: {holdout: 1}", "bisect.holdout: expected true or false, got int 1"),
+                           ("bisect: {beta: 1.5}", "bisect.beta: expected a number in (0, 1), got 1.5"),
+                           ("bisect: {criterion_draws: -1}", "bisect.criterion_draws: expected an integer >= 0"),
+                           ("pass: {rms_pos_tol: -1}", "pass.rms_pos_tol: expected a non-negative number or null, "
+                                                       "got -1"),
+                           ("pass: {settle_by: 5.0}", "pass.settle_by: replaced by settle_tol"),
+                           ("pass: {rms: 1}", "pass: unknown key(s) ['rms']"),
+                           ("sensitivity: {samples: 8}", "sensitivity: only used with mode: sensitivity (this sweep "
+                                                         "has mode: bisect)")]:
         msg = error(write(tmp_path, BASE.replace("draws: 4", f"draws: 4\nmode: bisect\n{line}")))
         assert f"s.yaml: {expected}" in msg, msg
-    sw = schema.check(sweep.load(write(tmp_path, BASE.replace("draws: 4", "draws: 4\nmode: bisect"))), "x")
+    one_part = BASE.replace("chunk: 2", "chunk: 4").replace("draws: 4", "draws: 4\nmode: bisect")
+    sw = schema.check(sweep.load(write(tmp_path, one_part)), "x")
     assert sw["report"] == {"table": "uif"} and "kappa" not in sweep.cells(sw)[0]
-    assert sw["bisect"] == dict(kappa_lo=0.01, kappa_hi=100.0, iterations=8, scan_points=5)
-    assert sw["pass"]["rms_pos"] == 0.01 and sweep.cells(sw)[0]["pass"] == sw["pass"]
+    assert sw["bisect"] == dict(kappa_o=1.0, kappa_hi=100.0, iterations=8, scan_points=5, reading="scalar",
+                                criterion_draws=128, holdout=True, beta=1e-6)
+    assert sw["pass"] == dict(settle_tol=1.0, rms_pos_tol=0.01, max_pos_tol=0.01, rms_att_tol_deg=0.5,
+                              max_att_tol_deg=0.5, max_chatter_omega=None, max_chatter_beta=None,
+                              max_sat_omega_frac=None, max_sat_angle_frac=None)
+    assert sweep.cells(sw)[0]["pass"] == sw["pass"] and sweep.cells(sw)[0]["bisect"] == sw["bisect"]
+    assert "pass: only used with mode: bisect or sensitivity (this sweep has mode: simulate)" in error(
+        write(tmp_path, BASE + "pass: {settle_tol: 1}\n"))
+
+
+def test_bisect_refuses_the_pid_controller_and_split_cells(tmp_path):
+    text = BASE.replace("draws: 4", "draws: 4\nmode: bisect") + "  controller: [smc, pid]\n"
+    msg = error(write(tmp_path, text))
+    assert "grid.controller[1]: mode bisect: controller 'pid' has no robust gain k" in msg
+    assert "kappa* and the UIF are undefined for it" in msg
+    msg = error(write(tmp_path, BASE.replace("draws: 4", "draws: 4\nmode: bisect").replace("chunk: 2", "chunk: 3")))
+    assert "chunk: mode bisect needs every draw of a cell in one part" in msg and "chunk >= draws = 4, got 3" in msg
+
+
+SENS = """\
+name: sens
+mode: sensitivity
+chunk: 8
+sensitivity: {samples: 4}
+sim: {duration: 0.5, dt: 2.0e-3, eval_start: 0.0}
+grid:
+  config: [hedral]
+  kappa: [1.0, 10.0]
+  perturbations:
+    - [{kind: mass, magnitude: {uniform: [0.0, 0.05]}}, random_disturbance,
+       {kind: inertia, magnitude: {normal: [0.0, 0.1]}}]
+"""
+
+
+def test_sensitivity_mode_keys(tmp_path):
+    sw = sweep.load(write(tmp_path, SENS))
+    assert sw["draws"] == 4 * (3 + 2) and sw["sensitivity"] == dict(samples=4, draw=0, bootstrap=1000,
+                                                                    confidence=0.95)
+    assert sw["report"] == {"table": "sensitivity"} and sw["pass"]["settle_tol"] == 1.0
+    assert schema.check(json.loads(json.dumps(sw)), "manifest") == sw
+    assert [c["kappa"] for c in sweep.cells(sw)] == [1.0, 10.0] and expand.label_columns(sw)[-1] == "kappa"
+    for old, new, expected in [
+            ("samples: 4", "samples: 6", "sensitivity.samples: expected a power of 2"),
+            ("samples: 4", "samples: 4, confidence: 1", "sensitivity.confidence: expected a number in (0, 1)"),
+            ("samples: 4", "samples: 4, seeds: 1", "sensitivity.seeds: unknown key"),
+            ("chunk: 8", "chunk: 8\ndraws: 10", "draws: set by sensitivity.samples in mode sensitivity: N (D + 2) = "
+                                               "20 rows per cell"),
+            ("{kind: mass, magnitude: {uniform: [0.0, 0.05]}}", "mass",
+             "grid.perturbations[0][0].magnitude: mode sensitivity varies every factor over its range"),
+            ("    - [{kind: mass", "    - []\n    - [{kind: mass",
+             "grid.perturbations[0]: mode sensitivity needs a perturbation set with at least one kind"),
+            ("    - [{kind: mass", "    - [random_disturbance]\n    - [{kind: mass",
+             "grid.perturbations: mode sensitivity: every perturbation set needs the same number of kinds"),
+            ("chunk: 8", "chunk: 8\nbisect: {kappa_o: 1}", "bisect: only used with mode: bisect")]:
+        assert expected in error(write(tmp_path, SENS.replace(old, new))), (old, new)

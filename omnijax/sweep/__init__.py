@@ -4,12 +4,24 @@
     cs = cells(sweep)                          # cell dicts of omnijax.engine
     folder = run(sweep, "sweeps/quick.yaml")   # results/quick/parts/*.parquet
     df = read(folder)                          # all rows
-"""
-from .executors import DaskExecutor as DaskExecutor, LocalExecutor as LocalExecutor, run_part as run_part
-from .expand import cells as cells, check_cells as check_cells, summary as summary
-from .io import read as read, sweep_hash as sweep_hash
-from .run import run as run
-from .schema import SweepError as SweepError, check as check, load as load
+    df = collect(sweep)                        # the same rows, in memory
 
-__all__ = ["DaskExecutor", "LocalExecutor", "SweepError", "cells", "check", "check_cells", "load", "read", "run",
-           "run_part", "summary", "sweep_hash"]
+The friendlier front door is ``omnijax.run`` / ``omnijax.load`` (``omnijax.api``).
+"""
+from .executors import DaskExecutor as DaskExecutor
+from .executors import LocalExecutor as LocalExecutor
+from .executors import run_part as run_part
+from .expand import cells as cells
+from .expand import check_cells as check_cells
+from .expand import label_columns as label_columns
+from .expand import summary as summary
+from .io import read as read
+from .io import sweep_hash as sweep_hash
+from .run import collect as collect
+from .run import run as run
+from .schema import SweepError as SweepError
+from .schema import check as check
+from .schema import load as load
+
+__all__ = ["DaskExecutor", "LocalExecutor", "SweepError", "cells", "check", "check_cells", "collect", "label_columns",
+           "load", "read", "run", "run_part", "summary", "sweep_hash"]

@@ -3,17 +3,26 @@
 An executor's ``map(parts)`` yields ``(part, DataFrame)`` as parts finish, in any order; the
 driver (``sweep.run``) writes each one. Both call ``run_part`` on the same (cell, draws), so
 they give the same rows. Dask is imported only by ``DaskExecutor``.
+
+CPU devices: XLA makes one host device per ``--xla_force_host_platform_device_count``; this
+module sets it to the number of cores this process may use (CPU affinity and the cgroup CPU
+quota, not ``os.cpu_count()``), once, before jax is imported.
 """
 from __future__ import annotations
 
+import math
 import os
 import sys
+import threading
 import uuid
+import warnings
 from typing import NamedTuple
 
 import numpy as np
 
 from .schema import SweepError
+
+DEVICE_FLAG = "xla_force_host_platform_device_count"
 
 
 class Part(NamedTuple):
@@ -27,23 +36,80 @@ class Part(NamedTuple):
     name: str  # file name under DIR/parts
 
 
-def host_device_flags() -> None:
-    """One XLA host device per CPU core, if jax is not imported yet and nothing else is set."""
+def _cgroup_cpus() -> float | None:
+    """CPUs allowed by a cgroup v2 (cpu.max) or v1 (cfs quota) limit; None without one."""
+    for quota_file, period_file in (("/sys/fs/cgroup/cpu.max", None),
+                                    ("/sys/fs/cgroup/cpu/cpu.cfs_quota_us", "/sys/fs/cgroup/cpu/cpu.cfs_period_us")):
+        try:
+            with open(quota_file) as fh:
+                fields = fh.read().split()
+            if period_file:
+                with open(period_file) as fh:
+                    fields.append(fh.read().strip())
+            quota, period = fields[0], float(fields[1])
+            if quota in ("max", "-1") or float(quota) <= 0 or period <= 0:
+                return None
+            return float(quota) / period
+        except (OSError, ValueError, IndexError):
+            continue
+    return None
+
+
+def usable_cpus() -> int:
+    """Cores this process may run on: its CPU affinity, capped by a cgroup CPU quota."""
+    try:
+        n = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # not Linux
+        n = os.cpu_count() or 1
+    quota = _cgroup_cpus()
+    if quota is not None:
+        n = min(n, max(1, math.ceil(quota)))
+    return max(1, n)
+
+
+def host_device_flags() -> bool:
+    """One XLA host device per usable core, if jax is not imported yet and XLA_FLAGS does not
+    already set a count; True when the count is (now) under omnijax's control or the user's."""
     flags = os.environ.get("XLA_FLAGS", "")
-    if "jax" not in sys.modules and "xla_force_host_platform_device_count" not in flags:
-        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={os.cpu_count() or 1}".strip()
+    if DEVICE_FLAG in flags:
+        return True
+    if "jax" in sys.modules:
+        return False
+    os.environ["XLA_FLAGS"] = f"{flags} --{DEVICE_FLAG}={usable_cpus()}".strip()
+    return True
+
+
+def check_local_devices(stacklevel: int = 3) -> int:
+    """The number of local jax devices; warns when jax was started on the CPU with fewer
+    devices than usable cores (jax imported before omnijax, so the flag came too late)."""
+    import jax
+
+    devs = jax.local_devices()
+    cores = usable_cpus()
+    if devs[0].platform == "cpu" and len(devs) < cores and DEVICE_FLAG not in os.environ.get("XLA_FLAGS", ""):
+        warnings.warn(f"omnijax runs on {len(devs)} of this machine's {cores} CPU cores: jax was imported before "
+                      f"omnijax, so the host device count could not be set. Import omnijax before jax, or start "
+                      f"Python with XLA_FLAGS=--{DEVICE_FLAG}={cores}", RuntimeWarning, stacklevel=stacklevel)
+    return len(devs)
+
+
+_ONE_AT_A_TIME = threading.Lock()  # a part already uses every device: threads of a worker take turns
 
 
 def run_part(cell: dict, start: int, stop: int, batch: int, devices=None):
     """Rows of draws [start, stop) of ``cell``. The draws are padded to ``batch`` (repeating
-    the last), so every part of a sweep has one shape and one compilation."""
+    the last), so every part of a sweep has one shape and one compilation. ``attrs["devices"]``
+    holds the number of devices the part was sharded over (the replay needs it)."""
     host_device_flags()
-    from .. import engine
+    from .. import engine, runner
 
     draws = np.arange(start, stop, dtype=np.int64)
     n = len(draws)
     padded = np.concatenate([draws, np.repeat(draws[-1:], max(batch - n, 0))])
-    return engine.run_chunk(cell, padded, devices=devices, chunk=len(padded)).iloc[:n].reset_index(drop=True)
+    with _ONE_AT_A_TIME:
+        df = engine.run_chunk(cell, padded, devices=devices, chunk=len(padded)).iloc[:n].reset_index(drop=True)
+    df.attrs["devices"] = len(runner.local_devices() if devices is None else devices)
+    return df
 
 
 class LocalExecutor:
@@ -62,30 +128,84 @@ class LocalExecutor:
         pass
 
 
+def worker_versions() -> dict:
+    """omnijax and jax versions of this process (run on each Dask worker)."""
+    from importlib.metadata import version
+
+    from .. import __version__
+
+    return {"omnijax": __version__, "jax": version("jax")}
+
+
+def compare_versions(seen: dict, mine: dict) -> list[str]:
+    """Refuse workers of another omnijax version than ``mine``; notes on other jax versions."""
+    other = {w: v["omnijax"] for w, v in seen.items() if v["omnijax"] != mine["omnijax"]}
+    if other:
+        raise SweepError(f"Dask workers run another omnijax version than this driver ({mine['omnijax']}): "
+                         + ", ".join(f"{w}: {v}" for w, v in sorted(other.items())))
+    jax_other = sorted({v["jax"] for v in seen.values()} - {mine["jax"]})
+    return [f"Dask workers run jax {', '.join(jax_other)}, this driver {mine['jax']}: rows may differ in the last "
+            "digits from a local run"] if jax_other else []
+
+
 class DaskExecutor:
     """Parts as tasks on a Dask distributed cluster; each worker runs ``run_part`` on its own
-    devices. ``address`` is a scheduler address (``tcp://host:8786``) or a ``Client``."""
+    devices. ``address`` is a scheduler address (``tcp://host:8786``) or a ``Client``;
+    ``scheduler_file`` the JSON file ``dask scheduler --scheduler-file`` writes. A failed task
+    is retried ``retries`` times (on any worker). Every worker must run this omnijax version.
+
+    Start workers with one thread each (``dask worker ADDRESS --nthreads 1``): a part uses
+    every device of its worker, so a worker's threads run parts one at a time anyway."""
 
     name = "dask"
 
-    def __init__(self, address, timeout: float = 30):
+    def __init__(self, address=None, timeout: float = 30, scheduler_file=None, retries: int = 2, stream=None):
         try:
             from distributed import Client
         except ImportError:
             raise SweepError("running on a Dask cluster needs dask.distributed: pip install 'omnijax[dask]'") from None
+        if (address is None) == (scheduler_file is None):
+            raise SweepError("give the Dask scheduler as an address (--scheduler) or as a file (--scheduler-file), "
+                             "one of the two")
+        self.retries = int(retries)
         if isinstance(address, Client):
             self.client, self._own = address, False
         else:
+            where = address if scheduler_file is None else f"the scheduler file {str(scheduler_file)!r}"
             try:
-                self.client, self._own = Client(address, timeout=timeout), True
+                self.client = (Client(address, timeout=timeout) if scheduler_file is None else
+                               Client(scheduler_file=str(scheduler_file), timeout=timeout))
+                self._own = True
             except (OSError, TimeoutError, ValueError) as err:
-                raise SweepError(f"cannot reach the Dask scheduler at {address!r}: {err}") from None
+                raise SweepError(f"cannot reach the Dask scheduler at {where!r}: {err}") from None
+        try:
+            self.check_workers(stream)
+        except BaseException:
+            self.close()
+            raise
+
+    def check_workers(self, stream=None) -> dict:
+        """{worker: versions}; refuses workers of another omnijax version, warns on other
+        jax versions and on workers with several threads."""
+        try:
+            seen = self.client.run(worker_versions)
+        except Exception as err:  # a worker that cannot import omnijax fails here
+            raise SweepError(f"the Dask workers cannot run omnijax ({type(err).__name__}: {err}); install it on "
+                             "every worker: pip install 'omnijax[dask]'") from None
+        stream = sys.stderr if stream is None else stream
+        for note in compare_versions(seen, worker_versions()):
+            stream.write(f"warning: {note}\n")
+        threads = {w: n for w, n in self.client.nthreads().items() if n > 1}
+        if threads:
+            stream.write(f"note: {len(threads)} Dask worker(s) have several threads; each runs one part at a time "
+                         "(start workers with --nthreads 1)\n")
+        return seen
 
     def map(self, parts):
         from distributed import as_completed
 
         tag = uuid.uuid4().hex[:8]
-        futures = {self.client.submit(run_part, p.cell, p.start, p.stop, p.batch, pure=False,
+        futures = {self.client.submit(run_part, p.cell, p.start, p.stop, p.batch, pure=False, retries=self.retries,
                                       key=f"omnijax-{p.name[:-8]}-{tag}"): p for p in parts}
         try:
             for fut in as_completed(futures):
@@ -95,10 +215,12 @@ class DaskExecutor:
                 fut.cancel()
 
     def close(self):
-        if self._own:
+        if getattr(self, "_own", False):
             self.client.close()
 
 
-def make_executor(scheduler=None, devices=None):
-    """A DaskExecutor for a scheduler address, else a LocalExecutor."""
-    return DaskExecutor(scheduler) if scheduler else LocalExecutor(devices)
+def make_executor(scheduler=None, devices=None, scheduler_file=None, retries: int = 2):
+    """A DaskExecutor for a scheduler address or file, else a LocalExecutor."""
+    if scheduler or scheduler_file:
+        return DaskExecutor(scheduler, scheduler_file=scheduler_file, retries=retries)
+    return LocalExecutor(devices)

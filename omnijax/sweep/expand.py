@@ -5,6 +5,10 @@ stable ``cell_id`` (``c0000``, its index in expansion order) and ``labels``: the
 coordinates as table columns (cell_id, config, controller, maneuver, perturbation, one
 column per overridden parameter, gains). Expansion order: grid axes in the order of
 ``schema.AXES`` (the last varies fastest), then the zipped lists, fastest of all.
+
+A perturbation label names its kinds and, in parentheses, every magnitude or option that is
+not the kind's default: ``mass+bldc_error(U(0.02,0.05),sign=positive)``, so two cells that
+differ in a magnitude never share a label.
 """
 from __future__ import annotations
 
@@ -44,8 +48,37 @@ def gains_label(g: dict) -> str:
     return ",".join(f"{k}={json.dumps(v)}" for k, v in g.items()) or "default"
 
 
+def _number(v) -> str:
+    return str(v) if isinstance(v, int) and not isinstance(v, bool) else repr(float(v))
+
+
+def magnitude_label(mag) -> str:
+    """'0.05', 'U(0.02,0.05)' (uniform) or 'N(0.0,0.01)' (normal)."""
+    if isinstance(mag, dict):
+        (name, args), = mag.items()
+        short = {"uniform": "U", "normal": "N"}.get(name, name)
+        return f"{short}({','.join(_number(a) for a in args)})"
+    return _number(mag)
+
+
+def perturbation_label(specs, e_nominal: float = 0.05) -> str:
+    """'none', 'mass+inertia', or with the non-default settings of a kind in parentheses:
+    'mass(U(-0.1,0.1))+bldc_error(sign=positive)' (see the module docstring)."""
+    from .. import perturbations
+
+    parts = []
+    for given, full in zip(specs, perturbations.normalize(specs, "perturbations", e_nominal)):
+        default = perturbations.normalize([full["kind"]], "perturbations", e_nominal)[0]
+        diff = [magnitude_label(full["magnitude"])] if full["magnitude"] != default["magnitude"] else []
+        diff += [f"{k}={v if isinstance(v, str) else _number(v)}" for k, v in full.items()
+                 if k not in ("kind", "magnitude") and v != default[k]]
+        parts.append(full["kind"] + (f"({','.join(diff)})" if diff else ""))
+    return "+".join(parts) or "none"
+
+
 def label_columns(sweep: dict) -> list[str]:
-    """The columns that identify a cell in the rows (labels, plus kappa when it is swept)."""
+    """The columns that identify a cell in the rows (labels, plus kappa when it is swept):
+    group by these (``df.groupby(labels, observed=True)``) to get one group per cell."""
     cells_ = cells(sweep)
     cols = list(cells_[0]["labels"]) if cells_ else []
     if "kappa" in sweep["grid"] or "kappa" in sweep["zip"]:
@@ -53,9 +86,20 @@ def label_columns(sweep: dict) -> list[str]:
     return cols
 
 
+def categories(cells_: list[dict]) -> dict[str, list[str]]:
+    """{label column: its values in cell order} for the string labels (stored as categoricals)."""
+    out: dict[str, list] = {}
+    for c in cells_:
+        for k, v in c["labels"].items():
+            if isinstance(v, str):
+                out.setdefault(k, [])
+                if v not in out[k]:
+                    out[k].append(v)
+    return out
+
+
 def cells(sweep: dict) -> list[dict]:
     """The cell dicts of a normalized sweep, in expansion order."""
-    from .. import perturbations
     from ..params import PAPER
 
     coords = coordinates(sweep)
@@ -68,7 +112,8 @@ def cells(sweep: dict) -> list[dict]:
         v = {axis: val for axis, (val, _) in c.items()}
         cell_id = f"c{i:0{width}d}"
         labels = dict(cell_id=cell_id, config=v["config"], controller=v["controller"],
-                      maneuver=maneuver_label(v["maneuver"]), perturbation=perturbations.label(v["perturbations"]))
+                      maneuver=maneuver_label(v["maneuver"]),
+                      perturbation=perturbation_label(v["perturbations"], v["params"].get("e", PAPER["e"])))
         for k in param_keys:
             val = v["params"].get(k, PAPER[k])
             labels[k] = float(val) if scalar[k] else json.dumps(val)
@@ -82,6 +127,8 @@ def cells(sweep: dict) -> list[dict]:
             cell.update({"bisect": sweep["bisect"], "pass": sweep["pass"]})
         else:
             cell["kappa"] = v["kappa"]
+        if sweep["mode"] == "sensitivity":
+            cell.update({"sensitivity": sweep["sensitivity"], "pass": sweep["pass"]})
         out.append(cell)
     return out
 
@@ -133,4 +180,5 @@ def summary(sweep: dict, cells_: list[dict], sims: dict) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["cells", "check_cells", "coordinates", "label_columns", "summary", "SweepError"]
+__all__ = ["categories", "cells", "check_cells", "coordinates", "label_columns", "perturbation_label", "summary",
+           "SweepError"]

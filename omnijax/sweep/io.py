@@ -11,13 +11,19 @@ discovery skips: ``pd.read_parquet(DIR)`` reads exactly the rows.
 
 Every file is written to a hidden temporary name in its own folder, fsynced, then renamed
 over its final name (``os.replace``), so a killed run leaves only whole files. Each part
-carries the sweep, its hash, the cell, the draws and the versions in its schema metadata.
+carries the sweep, its hash, the cell, the draws and the versions in its schema metadata,
+the unit of every column in its field metadata (``units(path)``), the string labels as
+dictionary (pandas categorical) columns with the whole sweep's categories in cell order, and
+``{"labels": [...], "units": {...}}`` as pandas ``attrs`` (restored by pandas >= 2.1).
+Floats that mean "did not happen" (``fail_time`` of an ok draw, metrics of a failed one) are
+null, never inf.
 """
 from __future__ import annotations
 
 import hashlib
 import json
 import os
+import re
 from pathlib import Path
 
 import pyarrow as pa
@@ -29,6 +35,38 @@ MANIFEST = "_sweep.json"
 PARTS = "parts"
 REPORT, TABLE, FIGURES = "_report.md", "_table.parquet", "_figures"  # written by the report
 UNHASHED = ("output", "description", "report")  # settings that do not change any row
+
+# Units of the row columns ("1": dimensionless), stored in the parquet field metadata.
+UNITS = {
+    "draw": "1", "seed": "1", "status": "1", "kappa": "1", "kappa_star": "1", "kappa_lo": "1", "kappa_hi": "1",
+    "resolution": "1", "rms_pos": "m", "max_pos": "m", "rms_att_deg": "deg", "max_att_deg": "deg",
+    "settling_time": "s", "fail_time": "s", "pcf": "rad^2/s^2", "npcf": "1", "chatter_omega": "rad/s^2",
+    "chatter_beta": "deg/s", "chatter_gamma": "deg/s", "sat_omega_frac": "1", "sat_angle_frac": "1",
+    "m_plant": "kg", "Jxx_plant": "kg m^2", "Jyy_plant": "kg m^2", "Jzz_plant": "kg m^2", "k_f_plant": "N s^2",
+    "k_m_plant": "N m s^2", "J_r_plant": "kg m^2", "e_plant": "m", "e_ctrl": "m", "tau_bldc": "s", "tau_servo": "s",
+    "delay_steps_bldc": "plant steps", "delay_steps_servo": "plant steps", "xi_const_x": "g", "xi_const_y": "g",
+    "xi_rand_mean_x": "g", "xi_rand_mean_y": "g", "M_d_x": "N m", "M_d_y": "N m", "M_d_z": "N m",
+    "rate_servo": "rad/s", "flown_time": "s", "unreachable": "1", "at_lower_bound": "1",
+    # parameter columns (omnijax.params.Params)
+    "g": "m/s^2", "m": "kg", "l": "m", "e": "m", "J": "kg m^2", "k_f": "N s^2", "k_m": "N m s^2", "J_r": "kg m^2",
+}
+UNIT_PATTERNS = ((re.compile(r"(bldc|servo)_gain_\d+"), "1"), (re.compile(r"servo_offset_\d+"), "rad"))
+NULL_IF_INF = ("fail_time",)  # inf there means "did not happen": stored as null
+
+
+def unit(column: str) -> str | None:
+    """The unit of a row column ('m', 'deg', '1' for dimensionless), None if unknown."""
+    if column in UNITS:
+        return UNITS[column]
+    if column.endswith("_flown"):  # the same metric over the part of the flight flown
+        return UNITS.get(column[:-6])
+    return next((u for pat, u in UNIT_PATTERNS if pat.fullmatch(column)), None)
+
+
+def units(path) -> dict:
+    """{column: unit} of a parquet part (from its field metadata)."""
+    schema = pq.read_schema(path)
+    return {f.name: f.metadata[b"unit"].decode() for f in schema if f.metadata and b"unit" in f.metadata}
 
 
 def sweep_hash(sweep: dict) -> str:
@@ -79,11 +117,34 @@ def write_json(path: Path, obj) -> None:
     atomic_write(path, lambda tmp: Path(tmp).write_text(json.dumps(obj, indent=2, sort_keys=False) + "\n"))
 
 
-def write_table(path: Path, df, meta: dict | None = None) -> None:
-    """A DataFrame as parquet, atomically, with ``meta`` ({key: JSON-able}) in the schema metadata."""
+def rows_table(df, meta: dict | None = None, categories: dict | None = None, labels: list | None = None) -> pa.Table:
+    """The arrow table of a DataFrame of rows: string labels as categoricals (``categories``:
+    {column: all values in order}), null for inf in ``NULL_IF_INF``, units in the field
+    metadata, ``meta`` ({key: JSON-able}) in the schema metadata, labels and units as pandas attrs."""
+    import numpy as np
+    import pandas as pd
+
+    df = df.copy()
+    for col, cats in (categories or {}).items():
+        if col in df.columns:
+            df[col] = pd.Categorical(df[col], categories=cats)
+    for col in NULL_IF_INF:
+        if col in df.columns:
+            df[col] = df[col].where(np.isfinite(df[col].to_numpy(dtype=float)))
     table = pa.Table.from_pandas(df, preserve_index=False)
+    fields = [f.with_metadata({"unit": unit(f.name)}) if unit(f.name) else f for f in table.schema]
+    table = table.cast(pa.schema(fields, metadata=table.schema.metadata))
+    col_units = {f.name: unit(f.name) for f in table.schema if unit(f.name)}
+    attrs = {"labels": list(labels or []), "units": col_units}
     extra = {f"omnijax.{k}".encode(): json.dumps(v).encode() for k, v in (meta or {}).items()}
-    table = table.replace_schema_metadata({**(table.schema.metadata or {}), **extra})
+    extra[b"PANDAS_ATTRS"] = json.dumps(attrs).encode()
+    return table.replace_schema_metadata({**(table.schema.metadata or {}), **extra})
+
+
+def write_table(path: Path, df, meta: dict | None = None, categories: dict | None = None,
+                labels: list | None = None) -> None:
+    """A DataFrame as parquet, atomically (see ``rows_table``)."""
+    table = df if isinstance(df, pa.Table) else rows_table(df, meta, categories, labels)
     atomic_write(path, lambda tmp: pq.write_table(table, tmp))
 
 
@@ -111,17 +172,29 @@ def part_files(folder: Path) -> list[Path]:
     return sorted(parts.glob("c*-[0-9][0-9][0-9][0-9][0-9].parquet")) if parts.is_dir() else []
 
 
-def clean_temporaries(folder: Path) -> None:
-    """Remove what a killed writer left (hidden .tmp files)."""
+def clean_temporaries(folder: Path, names=None) -> None:
+    """Remove what a killed writer left (hidden .tmp files); only those of the parts ``names``
+    when given (a shard leaves the other shards' files being written alone)."""
     for d in (Path(folder), Path(folder) / PARTS):
         if d.is_dir():
             for tmp in d.glob(".*.tmp"):
-                tmp.unlink(missing_ok=True)
+                if names is None or any(tmp.name.startswith(f".{n}.") for n in names):
+                    tmp.unlink(missing_ok=True)
+
+
+def _unify(schemas) -> pa.Schema:
+    return pa.unify_schemas(list(schemas), promote_options="permissive")
 
 
 def _unified(files) -> pa.Schema:
-    schemas = [pq.read_schema(f) for f in files]
-    return pa.unify_schemas(schemas, promote_options="permissive")
+    return _unify(pq.read_schema(f) for f in files)
+
+
+def _conform(table: pa.Table, unified: pa.Schema) -> pa.Table:
+    """``table`` with the columns of ``unified`` (nulls where absent), in its order and types."""
+    cols = [table[name].cast(field.type) if name in table.schema.names else pa.nulls(len(table), field.type)
+            for name, field in zip(unified.names, unified)]
+    return pa.Table.from_arrays(cols, schema=unified)
 
 
 def harmonize(folder: Path) -> int:
@@ -136,30 +209,54 @@ def harmonize(folder: Path) -> int:
         schema = pq.read_schema(f)
         if set(schema.names) == set(unified.names):
             continue
-        table = pq.read_table(f)
-        cols = [table[name].cast(field.type) if name in schema.names else pa.nulls(len(table), field.type)
-                for name, field in zip(unified.names, unified)]
         meta = {k: v for k, v in (schema.metadata or {}).items() if k != b"pandas"}
-        out = pa.Table.from_arrays(cols, schema=unified.with_metadata(meta))
+        out = _conform(pq.read_table(f), unified).replace_schema_metadata(meta)
         atomic_write(f, lambda tmp, out=out: pq.write_table(out, tmp))
         n += 1
     return n
 
 
+def frame(tables, manifest: dict | None = None):
+    """One DataFrame of the rows of arrow ``tables`` (parts), in cell and draw order, with
+    ``attrs``: ``manifest``, ``labels`` (= ``label_columns``) and ``units``."""
+    import pandas as pd
+
+    tables = list(tables)
+    unified = _unify(t.schema for t in tables).remove_metadata()  # field metadata (units) stays
+    table = pa.concat_tables([_conform(t, unified) for t in tables])
+    df = table.to_pandas()
+    if "cell_id" in df.columns and "draw" in df.columns:
+        df = df.sort_values(["cell_id", "draw"], kind="stable").reset_index(drop=True)
+    man = manifest or {}
+    for col, cats in (man.get("categories") or {}).items():  # every category of the sweep, in cell order
+        if col in df.columns:
+            df[col] = pd.Categorical(df[col], categories=list(cats))
+    labels = man.get("labels") or man.get("label_columns") or guess_labels(df)
+    df.attrs = {"manifest": man, "labels": list(labels), "label_columns": list(labels),
+                "units": {f.name: f.metadata[b"unit"].decode() for f in unified
+                          if f.metadata and b"unit" in f.metadata}}
+    return df
+
+
+def guess_labels(df) -> list[str]:
+    """Label columns of rows without a manifest: the columns before ``draw``, and ``kappa``
+    when it takes several values."""
+    cols = list(df.columns)
+    labels = cols[:cols.index("draw")] if "draw" in cols else ["cell_id"]
+    labels = [c for c in labels if c != "seed"]
+    if "kappa" in cols and "kappa" not in labels and df["kappa"].nunique() > 1:
+        labels.append("kappa")
+    return labels
+
+
 def read(folder):
     """All rows of a results folder (``DIR`` or ``DIR/parts``) as one DataFrame, in cell and
-    draw order; ``attrs`` holds the manifest and ``label_columns``."""
-    import pyarrow.dataset as ds
-
+    draw order; ``attrs`` holds the manifest, ``labels`` (the columns that identify a cell)
+    and ``units``."""
     folder = Path(folder)
     if folder.name == PARTS and not (folder / PARTS).is_dir():
         folder = folder.parent
     files = part_files(folder)
     if not files:
         raise SweepError(f"{folder}: no results (expected parquet parts in {folder / PARTS})")
-    unified = _unified(files).remove_metadata()
-    df = ds.dataset([str(f) for f in files], schema=unified, format="parquet").to_table().to_pandas()
-    man = read_manifest(folder) or {}
-    df.attrs["manifest"] = man
-    df.attrs["label_columns"] = man.get("label_columns") or list(df.columns[:list(df.columns).index("draw")])
-    return df
+    return frame([pq.read_table(f) for f in files], read_manifest(folder) or {})

@@ -1,4 +1,4 @@
-"""Run a sweep into a results folder: check, claim the folder, run the missing parts, write.
+"""Run a sweep: check it, claim the results folder, run the missing parts, write (or collect).
 
 ``run(sweep, source)`` validates every cell before anything is written, then applies the
 folder rules: a new or empty folder is used; a folder of the same sweep (same hash) with
@@ -6,10 +6,24 @@ parts needs ``resume`` (skip the parts already written) or ``force`` (start over
 of another sweep, or a non-empty folder that is no results folder, needs ``force``. With
 ``force`` only omnijax's own files are removed. A resumed run gives the same rows as an
 uninterrupted one, because each draw's randomness depends only on (seed, draw index).
+
+Where a sweep may write: the folder named by the sweep's own ``output`` must lie inside the
+working directory once ``..`` and symlinks are resolved (a sweep file received from someone
+else cannot create folders elsewhere); an ``out`` given by the caller (``--out``) may point
+anywhere.
+
+``shard=(i, n)`` runs only the i-th (1-based) of n disjoint, contiguous blocks of the parts,
+so n processes (a job array) fill one folder; n shards together give the rows of one
+unsharded run. A shard joins a folder of the same sweep without ``resume`` and skips its
+parts already written; the shard that finds every part written marks the folder complete.
+
+``collect(sweep)`` runs the same parts and returns the rows in memory, writing nothing.
 """
 from __future__ import annotations
 
 import datetime as _dt
+import os
+import re
 import shutil
 import sys
 from pathlib import Path
@@ -20,6 +34,7 @@ from .progress import Progress
 from .schema import SweepError
 
 OWN_FILES = (io.REPORT, io.TABLE)
+OPTION_NAMES = {"out": "--out", "resume": "--resume", "force": "--force"}  # named in refusals (the API: its own)
 
 
 def plan(sweep: dict, cells: list[dict]) -> list[Part]:
@@ -28,6 +43,40 @@ def plan(sweep: dict, cells: list[dict]) -> list[Part]:
     batch = min(ch, d)
     return [Part(c, k, s, min(s + ch, d), batch, io.part_name(c["cell_id"], k))
             for c in cells for k, s in enumerate(range(0, d, ch))]
+
+
+def parse_shard(text) -> tuple[int, int]:
+    """'i/N' (1 <= i <= N) -> (i, N); a tuple passes through, checked."""
+    if isinstance(text, str):
+        m = re.fullmatch(r"\s*(\d+)\s*/\s*(\d+)\s*", text)
+        if not m:
+            raise SweepError(f"--shard: expected i/N with 1 <= i <= N (e.g. 2/8), got {text!r}")
+        text = (int(m.group(1)), int(m.group(2)))
+    i, n = text
+    if not (isinstance(i, int) and isinstance(n, int) and 1 <= i <= n):
+        raise SweepError(f"--shard: expected i/N with 1 <= i <= N (e.g. 2/8), got {i}/{n}")
+    return i, n
+
+
+def shard_parts(parts: list[Part], shard) -> list[Part]:
+    """The i-th of n contiguous blocks of ``parts`` (sizes differ by at most one)."""
+    if shard is None:
+        return parts
+    i, n = parse_shard(shard)
+    return parts[(i - 1) * len(parts) // n: i * len(parts) // n]
+
+
+def confine(path, source: str = "<sweep>", cwd=None, names=OPTION_NAMES) -> Path:
+    """The absolute folder of a sweep's own ``output``; refused unless it lies inside the
+    working directory after resolving '..' and symlinks."""
+    cwd = Path(os.getcwd() if cwd is None else cwd).resolve()
+    folder = (cwd / Path(path).expanduser()).resolve()
+    if folder != cwd and cwd not in folder.parents:
+        raise SweepError(f"{source}: output: {str(path)!r} resolves to {folder}, outside the working directory "
+                         f"{cwd}; a sweep file may only write inside the working directory. To write there, give "
+                         f"the folder on the command line: --out {folder}"
+                         + ("" if names["out"] == "--out" else f" (here: {names['out']}{str(folder)!r})"))
+    return folder
 
 
 def resolve_output(path) -> Path:
@@ -53,10 +102,15 @@ def _remove_own(folder: Path) -> None:
         shutil.rmtree(folder / io.FIGURES)
 
 
-def claim(folder: Path, sweep: dict, h: str, total: int, resume=False, force=False) -> dict | None:
+def claim(folder: Path, sweep: dict, h: str, total: int, resume=False, force=False, shard=None,
+          names=OPTION_NAMES) -> dict | None:
     """Apply the folder rules (module docstring); returns the old manifest of a resumed run."""
     if resume and force:
-        raise SweepError("--resume and --force exclude each other: resume keeps parts, force removes them")
+        raise SweepError(f"{names['resume']} and {names['force']} exclude each other: resume keeps parts, force "
+                         "removes them")
+    if shard is not None and force:
+        raise SweepError(f"{names['force']} with a shard would remove the parts of the other shards; empty the "
+                         f"folder once before starting the shards, or choose another {names['out']}")
     if not folder.exists():
         return None
     man = io.read_manifest(folder)
@@ -65,62 +119,107 @@ def claim(folder: Path, sweep: dict, h: str, total: int, resume=False, force=Fal
         others = [p for p in folder.iterdir() if not p.name.startswith(".")]
         if others and not force:
             raise SweepError(f"{folder}: exists, is not empty and holds no omnijax sweep (no {io.MANIFEST}); "
-                             "choose another --out, or pass --force to write into it")
+                             f"choose another {names['out']}, or pass {names['force']} to write into it")
     elif man["hash"] != h:
         if not force:
             raise SweepError(f"{folder}: holds the results of another sweep ({man['sweep'].get('name')!r}, hash "
-                             f"{man['hash']}; this sweep's hash is {h}); choose another --out, or pass --force to "
-                             "replace them")
-    elif parts and not resume and not force:
-        raise SweepError(f"{folder}: already holds {len(parts)} of {total} parts of this sweep; pass --resume to "
-                         "continue it, or --force to start over")
+                             f"{man['hash']}; this sweep's hash is {h}); choose another {names['out']}, or pass "
+                             f"{names['force']} to replace them")
+    elif parts and not resume and not force and shard is None:
+        raise SweepError(f"{folder}: already holds {len(parts)} of {total} parts of this sweep; pass "
+                         f"{names['resume']} to continue it, or {names['force']} to start over")
     if force:
         _remove_own(folder)
         return None
-    return man if resume else None
+    return man if (resume or shard is not None) else None
 
 
 def manifest(sweep: dict, h: str, source: str, cells: list[dict], total: int, old: dict | None) -> dict:
     now = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
     v = io.versions()
+    labels = expand.label_columns(sweep)
     return dict(format=1, name=sweep["name"], hash=h, source=source,
                 created=(old or {}).get("created", now), updated=now, omnijax_version=v["omnijax"],
                 jax_version=v["jax"], cells=len(cells), draws=sweep["draws"], parts=total, complete=False,
-                label_columns=expand.label_columns(sweep), sweep=sweep)
+                labels=labels, label_columns=labels, categories=expand.categories(cells), units=dict(io.UNITS),
+                sweep=sweep)
+
+
+class Prepared:
+    """A checked sweep: its cells, its parts and what every written part shares."""
+
+    def __init__(self, sweep: dict, source: str, shard=None):
+        self.sweep, self.source = sweep, source
+        self.cells = expand.cells(sweep)
+        expand.check_cells(sweep, source, self.cells)
+        self.hash = io.sweep_hash(sweep)
+        self.parts = plan(sweep, self.cells)
+        self.mine = shard_parts(self.parts, shard)
+        self.categories = expand.categories(self.cells)
+        self.labels = expand.label_columns(sweep)
+
+    def table(self, part: Part, df, man: dict):
+        meta = dict(sweep=self.sweep, sweep_hash=self.hash, version=man["omnijax_version"],
+                    jax_version=man["jax_version"], cell=part.cell, draws=[part.start, part.stop],
+                    devices=df.attrs.get("devices"))
+        return io.rows_table(df, meta, self.categories, self.labels)
 
 
 def run(sweep: dict, source: str = "<sweep>", out=None, resume=False, force=False, executor=None,
-        progress=True, stream=None) -> Path:
-    """Run ``sweep`` (normalized) into ``out`` (default: its ``output``); returns the folder."""
+        progress=True, stream=None, shard=None, names=OPTION_NAMES, stats: dict | None = None) -> Path:
+    """Run ``sweep`` (normalized) into ``out`` (default: its ``output``, confined to the
+    working directory); returns the folder. ``stats`` (a dict) receives parts_total,
+    parts_shard, parts_run and parts_present."""
     stream = sys.stderr if stream is None else stream
-    cells = expand.cells(sweep)
-    expand.check_cells(sweep, source, cells)
-    folder = resolve_output(out if out is not None else sweep["output"])
-    h = io.sweep_hash(sweep)
-    parts = plan(sweep, cells)
-    old = claim(folder, sweep, h, len(parts), resume, force)
+    prep = Prepared(sweep, source, shard)
+    folder = resolve_output(confine(sweep["output"], source, names=names) if out is None else out)
+    old = claim(folder, sweep, prep.hash, len(prep.parts), resume, force, shard, names)
     try:
         (folder / io.PARTS).mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise SweepError(f"{folder}: cannot create the output folder: {err.strerror or err}") from None
-    io.clean_temporaries(folder)
-    man = manifest(sweep, h, source, cells, len(parts), old)
+    io.clean_temporaries(folder, None if shard is None else [p.name for p in prep.mine])
+    man = manifest(sweep, prep.hash, source, prep.cells, len(prep.parts), old)
     if old and old.get("omnijax_version") != man["omnijax_version"]:
         stream.write(f"warning: resuming parts written by omnijax {old.get('omnijax_version')} with "
                      f"{man['omnijax_version']}\n")
-    io.write_json(folder / io.MANIFEST, man)
+    if shard is None or not (folder / io.MANIFEST).exists():
+        io.write_json(folder / io.MANIFEST, man)
     done = {p.name for p in io.part_files(folder)}
-    todo = [p for p in parts if p.name not in done]
+    todo = [p for p in prep.mine if p.name not in done]
     executor = LocalExecutor() if executor is None else executor
-    bar = Progress(len(parts), done=len(parts) - len(todo), enabled=progress, stream=stream)
-    meta = dict(sweep=sweep, sweep_hash=h, version=man["omnijax_version"], jax_version=man["jax_version"])
+    bar = Progress(len(prep.mine), done=len(prep.mine) - len(todo), enabled=progress, stream=stream)
     try:
         for part, df in executor.map(todo):
-            io.write_table(folder / io.PARTS / part.name, df,
-                           {**meta, "cell": part.cell, "draws": [part.start, part.stop]})
+            io.write_table(folder / io.PARTS / part.name, prep.table(part, df, man))
             bar.update()
     finally:
         bar.close()
-    io.harmonize(folder)
-    io.write_json(folder / io.MANIFEST, {**man, "complete": True})
+    present = {p.name for p in io.part_files(folder)}
+    if stats is not None:
+        stats.update(parts_total=len(prep.parts), parts_shard=len(prep.mine), parts_run=len(todo),
+                     parts_present=len(present & {p.name for p in prep.parts}))
+    if present >= {p.name for p in prep.parts}:
+        io.harmonize(folder)
+        io.write_json(folder / io.MANIFEST, {**man, "complete": True})
     return folder
+
+
+def collect(sweep: dict, source: str = "<sweep>", executor=None, progress=True, stream=None, shard=None):
+    """The rows of ``sweep`` (normalized) in memory: the DataFrame ``io.read`` would give of
+    the folder that ``run`` writes (same rows, columns, types and attrs); nothing is written."""
+    stream = sys.stderr if stream is None else stream
+    prep = Prepared(sweep, source, shard)
+    man = {**manifest(sweep, prep.hash, source, prep.cells, len(prep.parts), None), "complete": shard is None}
+    executor = LocalExecutor() if executor is None else executor
+    tables = {}
+    bar = Progress(len(prep.mine), enabled=progress, stream=stream)
+    try:
+        for part, df in executor.map(prep.mine):
+            tables[part.name] = prep.table(part, df, man)
+            bar.update()
+    finally:
+        bar.close()
+    if not tables:
+        raise SweepError(f"{source}: this shard has no parts to run")
+    return io.frame([tables[k] for k in sorted(tables)], man)

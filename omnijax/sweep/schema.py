@@ -18,8 +18,8 @@ import yaml
 
 AXES = ("config", "controller", "maneuver", "params", "perturbations", "gains", "kappa")
 AXIS_DEFAULTS = dict(controller="smc", maneuver="m3", params={}, perturbations=[], gains={}, kappa=1.0)
-MODES = ("simulate", "bisect")
-TABLES = ("metrics", "npcf", "uif")
+MODES = ("simulate", "bisect", "sensitivity")
+TABLES = ("metrics", "npcf", "uif", "sensitivity")
 NAME_RE = re.compile(r"^[A-Za-z0-9_-]+$")
 # PyYAML (YAML 1.1) reads 1e-3 as a string; such strings are taken as numbers.
 _SCI_RE = re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+$")
@@ -132,6 +132,8 @@ def _check_sim(source, raw, sim_defaults):
     def value(path, key, v):
         if key == "dtype":
             return _choice(source, path, v, ("float32", "float64"))
+        if key == "initial":
+            return _choice(source, path, v, ("reference", "rest"))
         return _number(source, path, v, lo=0, strict=key != "eval_start")
 
     sim = _section(source, raw, "sim", {**sim_defaults, "control_dt": None}, value)
@@ -203,7 +205,7 @@ def _check_axes(source, raw, key):
 
 
 def _check_pass(source, raw):
-    """The pass criterion of bisect mode, with omnijax.bisect's defaults filled."""
+    """The pass criterion of bisect and sensitivity modes, with omnijax.bisect's defaults filled."""
     from .. import bisect
 
     crit = _mapping(source, "pass", raw.get("pass") or {})
@@ -213,25 +215,112 @@ def _check_pass(source, raw):
         _fail(source, "" if str(err).startswith("pass") else "pass", str(err))
 
 
-BISECT = dict(kappa_lo=(0, True, False), kappa_hi=(0, True, False), iterations=(1, False, True),
-              scan_points=(2, False, True))  # key: (lower bound, strict, integer)
+BISECT = dict(kappa_o=(0, True, False), kappa_hi=(0, True, False), iterations=(1, False, True),
+              scan_points=(2, False, True), criterion_draws=(0, False, True))  # key: (lower bound, strict, integer)
 
 
 def _check_bisect(source, raw):
-    b = _mapping(source, "bisect", raw.get("bisect") or {}, list(BISECT))
-    out = {k: _number(source, f"bisect.{k}", v, lo=BISECT[k][0], strict=BISECT[k][1], integer=BISECT[k][2])
-           for k, v in b.items()}
-    if "kappa_lo" in out and "kappa_hi" in out and not out["kappa_lo"] < out["kappa_hi"]:
-        _fail(source, "bisect.kappa_hi", f"expected a number > bisect.kappa_lo = {out['kappa_lo']}, "
-                                         f"got {out['kappa_hi']!r}")
+    """bisect: the designed gain kappa_o, the bracket's top, the search's resolution, the vector
+    reading, the criterion-sensitivity subset, the held-out batch and beta; defaults filled."""
     from .. import bisect
 
-    defaults = {k: p.default for k, p in inspect.signature(bisect.search).parameters.items() if k in BISECT}
-    return {**defaults, **out}
+    given = raw.get("bisect") or {}
+    if isinstance(given, dict) and "kappa_lo" in given:
+        _fail(source, "bisect.kappa_lo", "replaced by bisect.kappa_o, the designed gain scale (default 1): the "
+                                         "search starts there, so UIF = kappa*_n / kappa_o >= 1")
+    b = _mapping(source, "bisect", given, list(bisect.SEARCH_DEFAULTS))
+    out = {}
+    for k, v in b.items():
+        path = f"bisect.{k}"
+        if k == "reading":
+            out[k] = _choice(source, path, v, bisect.READINGS)
+        elif k == "holdout":
+            if not isinstance(v, bool):
+                _fail(source, path, f"expected true or false, got {_kind(v)} {v!r}")
+            out[k] = v
+        elif k == "beta":
+            out[k] = _number(source, path, v, lo=0, strict=True)
+            if not out[k] < 1:
+                _fail(source, path, f"expected a number in (0, 1), got {v!r}")
+        else:
+            out[k] = _number(source, path, v, lo=BISECT[k][0], strict=BISECT[k][1], integer=BISECT[k][2])
+    out = {**bisect.SEARCH_DEFAULTS, **out}
+    if not out["kappa_o"] < out["kappa_hi"]:
+        _fail(source, "bisect.kappa_hi", f"expected a number > bisect.kappa_o = {out['kappa_o']}, "
+                                         f"got {out['kappa_hi']!r}")
+    return out
+
+
+def _check_sensitivity(source, raw):
+    """sensitivity: Saltelli base samples N (a power of 2), the draw whose key fixes signs and
+    structure, bootstrap resamples and confidence level; defaults filled."""
+    from .. import sensitivity
+
+    given = _mapping(source, "sensitivity", raw.get("sensitivity") or {}, list(sensitivity.DEFAULTS))
+    out = dict(sensitivity.DEFAULTS)
+    for k, v in given.items():
+        path = f"sensitivity.{k}"
+        if k == "confidence":
+            out[k] = _number(source, path, v, lo=0, strict=True)
+            if not out[k] < 1:
+                _fail(source, path, f"expected a number in (0, 1), got {v!r}")
+            continue
+        out[k] = _number(source, path, v, lo={"samples": 2, "draw": 0, "bootstrap": 1}[k], integer=True)
+        if k == "samples" and out[k] & (out[k] - 1):
+            _fail(source, path, f"expected a power of 2 (Saltelli's Sobol' sequence), got {v!r}")
+    return out
+
+
+def _check_modes(source, raw, sweep):
+    """What each mode requires of the grid, once the axes are checked."""
+    from .. import bisect, perturbations, sensitivity
+
+    mode = sweep["mode"]
+    sections = [(sec, sweep[sec]) for sec in ("grid", "zip")]
+    if mode == "bisect":
+        for sec, axes in sections:
+            if "kappa" in axes:
+                _fail(source, f"{sec}.kappa", "not used with mode: bisect (the search finds kappa); set "
+                                              "bisect.kappa_o (the designed gain) and bisect.kappa_hi instead")
+            for i, c in enumerate(axes.get("controller", [])):
+                try:
+                    bisect.require_robust_gain(c)
+                except ValueError as err:
+                    _fail(source, f"{sec}.controller[{i}]", f"mode bisect: {err}")
+        if sweep["chunk"] < sweep["draws"]:
+            _fail(source, "chunk", f"mode bisect needs every draw of a cell in one part (the certificate and the "
+                                   f"held-out check are statements about all of them): expected chunk >= draws = "
+                                   f"{sweep['draws']}, got {sweep['chunk']}")
+    if mode != "sensitivity":
+        return
+    sets = [(f"{sec}.perturbations[{i}]", v) for sec, axes in sections
+            for i, v in enumerate(axes.get("perturbations", []))] or [("grid.perturbations", [])]
+    n_factors = set()
+    for path, specs in sets:
+        if not specs:
+            _fail(source, path, "mode sensitivity needs a perturbation set with at least one kind (the factors); "
+                                "the nominal set [] has none")
+        for j, spec in enumerate(perturbations.normalize(specs, path)):
+            mag = spec["magnitude"]
+            ranged = isinstance(mag, dict) and (("uniform" in mag and mag["uniform"][0] < mag["uniform"][1])
+                                                or ("normal" in mag and mag["normal"][1] > 0))
+            if not ranged:
+                _fail(source, f"{path}[{j}].magnitude", f"mode sensitivity varies every factor over its range: "
+                                                        f"expected {{uniform: [lo, hi]}} with lo < hi or "
+                                                        f"{{normal: [mean, std]}} with std > 0, got {mag!r}")
+        n_factors.add(len(specs))
+    if len(n_factors) > 1:
+        _fail(source, "grid.perturbations", f"mode sensitivity: every perturbation set needs the same number of "
+                                            f"kinds (one Saltelli design per sweep), got {sorted(n_factors)}")
+    rows = sensitivity.n_samples(n_factors.pop(), sweep["sensitivity"]["samples"])
+    if "draws" in raw and raw["draws"] != rows:
+        _fail(source, "draws", f"set by sensitivity.samples in mode sensitivity: N (D + 2) = {rows} rows per "
+                               f"cell; remove it (got {raw['draws']!r})")
+    sweep["draws"] = rows
 
 
 TOP = ("name", "description", "seed", "draws", "chunk", "mode", "sim", "limits", "criteria", "pass", "bisect",
-       "grid", "zip", "output", "report")
+       "sensitivity", "grid", "zip", "output", "report")
 
 
 def check(raw: dict, source: str = "<sweep>") -> dict:
@@ -256,25 +345,26 @@ def check(raw: dict, source: str = "<sweep>") -> dict:
                              lambda p, k, v: _number(source, p, v, lo=0, strict=True, null=True))
     out["criteria"] = _section(source, raw, "criteria", crit_d,
                                lambda p, k, v: _number(source, p, v, lo=0, strict=True))
-    if mode == "bisect":
-        out["pass"] = _check_pass(source, raw)
-        out["bisect"] = _check_bisect(source, raw)
-    else:
-        for key in ("pass", "bisect"):
-            if key in raw:
-                _fail(source, key, "only used with mode: bisect (this sweep has mode: simulate)")
+    for key, modes, check_section in (("pass", ("bisect", "sensitivity"), _check_pass),
+                                      ("bisect", ("bisect",), _check_bisect),
+                                      ("sensitivity", ("sensitivity",), _check_sensitivity)):
+        if mode in modes:
+            out[key] = check_section(source, raw)
+        elif key in raw:
+            _fail(source, key, f"only used with mode: {' or '.join(modes)} (this sweep has mode: {mode})")
     if "grid" not in raw:
         _fail(source, "grid", "missing; a sweep needs a grid with at least 'config'")
     out["grid"] = _check_axes(source, raw, "grid")
     out["zip"] = _check_axes(source, raw, "zip")
     _check_zip(source, out)
+    _check_modes(source, raw, out)
     output = raw.get("output", f"results/{name}")
     if not isinstance(output, str) or not output.strip():
         _fail(source, "output", f"expected a folder path, got {_kind(output)} {output!r}")
     out["output"] = output
     rep = _mapping(source, "report", raw.get("report") or {}, ["table"])
-    out["report"] = {"table": _choice(source, "report.table", rep.get("table", "uif" if mode == "bisect"
-                                                                       else "metrics"), TABLES)}
+    default_table = {"bisect": "uif", "sensitivity": "sensitivity"}.get(mode, "metrics")
+    out["report"] = {"table": _choice(source, "report.table", rep.get("table", default_table), TABLES)}
     return out
 
 
@@ -288,6 +378,3 @@ def _check_zip(source, sweep):
         _fail(source, "zip", f"zipped lists must have equal lengths, got {lengths}")
     if "config" not in grid and "config" not in zipped:
         _fail(source, "grid.config", "missing; list at least one configuration (e.g. [hedral])")
-    if sweep["mode"] == "bisect" and ("kappa" in grid or "kappa" in zipped):
-        _fail(source, "grid.kappa" if "kappa" in grid else "zip.kappa",
-              "not used with mode: bisect (the search finds kappa); set bisect.kappa_lo/kappa_hi instead")
