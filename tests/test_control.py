@@ -141,7 +141,7 @@ def test_external_controller_api_matches_rollout():
     """The bound Controller (used by external plants) computes the rollout's first command."""
     ctrl = control.make_controller("smc", "tilt", default_params(F64))
     ref = trajectories.reference_fn("m3")
-    x0 = jnp.concatenate([ref(0.0)[0], jnp.zeros(6)])
+    x0 = jnp.concatenate([ref(0.0)[0], ref(0.0)[1]])  # the rollout starts on the reference (sim.initial)
     _, u = ctrl.step(ctrl.init(), x0, ref(0.0))
     sim = rollout.make_sim("tilt", "smc", duration=0.002, dt=1e-3, record=True)
     cell = runner.make_cell(sim, "m3", dtype=F64)

@@ -155,8 +155,8 @@ def test_diverged_draw_is_flagged_and_others_untouched():
     sim = short(duration=1.0)
     cell = runner.make_cell(sim, "m3", perturbations_spec=["bldc_error"])
     draws = np.arange(6)
-    good = runner.run_draws(sim, cell, 0, draws, kappa=1.0, chunk=6)
-    kap = np.ones(6)
+    good = runner.run_draws(sim, cell, 0, draws, kappa=10.0, chunk=6)  # at kappa = 1 BLDC errors diverge
+    kap = np.full(6, 10.0)
     kap[2] = -200.0  # a destabilising gain for draw 2 only
     bad = runner.run_draws(sim, cell, 0, draws, kappa=kap, chunk=6)
     assert bad["status"][2] != 0 and np.isfinite(bad["fail_time"][2])
@@ -192,4 +192,5 @@ def test_engine_rows_and_deterministic_cells():
     # the shortcut for deterministic cells gives the rows a full run gives
     sim, inputs = engine.build({**cell, "perturbations": ["mass"]})
     full = runner.run_draws(sim, inputs, 4, np.arange(3), chunk=3)
-    np.testing.assert_array_equal(df["rms_pos"].to_numpy(), full["rms_pos"])
+    # (the shortcut runs a batch of another shape: float32 rows agree to 1e-5, as across chunk sizes)
+    np.testing.assert_allclose(df["rms_pos"].to_numpy(), full["rms_pos"], rtol=1e-5)
