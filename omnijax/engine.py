@@ -18,7 +18,7 @@ import pandas as pd
 from . import metrics, perturbations, rollout, runner
 
 SIM_DEFAULTS = dict(duration=20.0, dt=1e-3, control_dt=1e-3, eval_start=5.0, disturbance_rate_hz=100.0,
-                    dtype="float32", initial="reference")
+                    dtype="float32", initial="reference", allocation="min_norm")
 LIMIT_DEFAULTS = dict(omega_max=1500.0, angle_max_deg=90.0)
 
 

@@ -38,6 +38,8 @@ class Acc(NamedTuple):
     sat_angle: jnp.ndarray
     n_plant: jnp.ndarray
     n_all: jnp.ndarray  # control steps flown (for *_flown)
+    lim_range: jnp.ndarray  # control steps flown whose min-norm command left an actuator range
+    lim_rate: jnp.ndarray  # control steps flown whose min-norm command left the rate box of one period
 
 
 """pos_sq, att_sq: |p - p_d|^2, |o - o_d|^2 over the evaluation window; power: the integral of
@@ -47,7 +49,13 @@ sqrt(sum omega^4) dt over the whole run; *_all: over every control step flown.""
 def acc_init(nu, dtype):
     z = jnp.zeros((), dtype)
     v = jnp.zeros(len(SUMS) + nu, dtype)
-    return Acc(v, v, z, z, z, z, z, z, z, z)
+    return Acc(v, v, z, z, z, z, z, z, z, z, z, z)
+
+
+def count_limits(acc: Acc, alive, range_active, rate_active) -> Acc:
+    """acc with this control step's allocation activity counted (``alive``: 1.0 while flying)."""
+    return acc._replace(lim_range=acc.lim_range + alive * range_active.astype(alive.dtype),
+                        lim_rate=acc.lim_rate + alive * rate_active.astype(alive.dtype))
 
 
 def add(acc: Acc, tv=None, **terms) -> Acc:
@@ -115,5 +123,8 @@ def finish(acc: Acc, p_plant, duration, window, status, fail_time, nu_omega=4):
         rms_att_deg_flown=jnp.sqrt(total(acc, "att_sq_all") / n_all) * rad2deg,
         npcf_flown=npcf_from_pcf(total(acc, "power") / jnp.maximum(flown, 1e-9), p_plant),
         fail_time=jnp.where(ok, nan, fail_time),
+        # Allocation activity (PX4-style, range and rate apart), over the control steps flown: how often
+        # the min-norm command left a range / the rate box; the bounded allocations then act there.
+        range_limited_frac=acc.lim_range / n_all, rate_limited_frac=acc.lim_rate / n_all,
     )
     return out

@@ -34,6 +34,7 @@ class Sim(NamedTuple):
     max_delay: int  # length of the transport-delay line, plant steps
     record: bool = False  # also return the time series
     initial: str = "reference"  # 'reference': start on x_d(0), x_d'(0); 'rest': at x_d(0) with zero velocity
+    allocation: str = "min_norm"  # 'min_norm' | 'bounded' | 'bounded_rate' (control.ALLOCATIONS): a mode, static
 
     @property
     def dt_c(self):
@@ -73,7 +74,7 @@ INITIAL_STATES = ("reference", "rest")
 
 
 def make_sim(config, controller, duration, dt=1e-3, control_dt=None, eval_start=0.0, disturbance_rate_hz=100.0,
-             max_delay=0, record=False, initial="reference") -> Sim:
+             max_delay=0, record=False, initial="reference", allocation="min_norm") -> Sim:
     """Validate rates and build the static Sim."""
     cfg = configs.get_config(config) if isinstance(config, str) else config
     kind = control.get_controller(controller)
@@ -95,7 +96,7 @@ def make_sim(config, controller, duration, dt=1e-3, control_dt=None, eval_start=
         raise ValueError(f"initial = {initial!r}: expected one of {list(INITIAL_STATES)}")
     dist_every = max(1, round(1.0 / (disturbance_rate_hz * dt)))
     return Sim(cfg, kind, float(dt), int(n_sub), int(n_steps), int(round(eval_start / control_dt)), int(dist_every),
-               int(max_delay), bool(record), initial)
+               int(max_delay), bool(record), initial, allocation=control.get_allocation(allocation))
 
 
 def default_limits(cfg: Configuration, omega_max=1500.0, angle_max_deg=90.0, dtype=jnp.float32):
@@ -151,7 +152,8 @@ def rollout(sim: Sim, cell: CellInputs, kappa, key, quantiles=None):
     draw, sampled = perturbations.sample(cell.pert, cell.nominal, cell.limits, key, nu, sim.dt, sim.n_dist,
                                          sim.dt * sim.dist_every, quantiles)
     gains = cell.gains._replace(k=cell.gains.k * gain_scale(kappa, f)) if sim.controller == "smc" else cell.gains
-    model = control.control_model(cfg, draw.nominal, gains)
+    # The allocation knows the actuator ranges and the actuators' rate limits over one control period.
+    model = control.control_model(cfg, draw.nominal, gains, cell.limits, draw.act.rate * dt_c)
     Gb_true = configs.G_b(cfg, draw.plant)
     crit = cell.crit
     ctrl = control.CONTROLLERS[sim.controller]
@@ -161,7 +163,8 @@ def rollout(sim: Sim, cell: CellInputs, kappa, key, quantiles=None):
         ref0 = (ref0[0], jnp.zeros(6, f), jnp.zeros(6, f))
     x0 = jnp.concatenate([ref0[0], ref0[1]])
     # Actuators start at the command that holds x0 (the nominal model's, on the reference at t = 0).
-    _, u0 = control.step(cfg, sim.controller, model, ctrl.init(model), x0, ref0, dt_c, jnp.bool_(False))
+    alloc0 = "bounded" if sim.allocation == "bounded_rate" else sim.allocation  # no previous command yet
+    _, u0 = control.step(cfg, sim.controller, model, ctrl.init(model), x0, ref0, dt_c, jnp.bool_(False), alloc0)
     act0 = actuators.init(u0, sim.max_delay)
     u_last0 = actuators.applied(draw.act, u0, jnp.zeros_like(u0))[0]
     carry = Carry(x0, ctrl.init(model), act0, u0, u_last0, jnp.bool_(False), metrics.acc_init(nu, f),
@@ -200,13 +203,15 @@ def rollout(sim: Sim, cell: CellInputs, kappa, key, quantiles=None):
         in_win = (k >= sim.eval_start) & alive
         wf, wa = in_win.astype(f), alive.astype(f)
         out_band = (e_p > crit.settle_pos) | (e_o > crit.settle_att)
-        cstate, u_cmd = control.step(cfg, sim.controller, model, c.cstate, c.x, ref, dt_c, c.saturated)
+        cstate, u_cmd, lim = control.step_limited(cfg, sim.controller, model, c.cstate, c.x, ref, dt_c, c.saturated,
+                                                  sim.allocation, c.u_prev)
         acc = metrics.add(metrics.fold(c.acc, k % metrics.BLOCK == 0), pos_sq=wf * e_p**2, att_sq=wf * e_o**2,
                           pos_sq_all=wa * e_p**2, att_sq_all=wa * e_o**2, tv=wf * jnp.abs(u_cmd - c.u_prev))
         acc = acc._replace(
             pos_max=jnp.maximum(acc.pos_max, wf * e_p), att_max=jnp.maximum(acc.att_max, wf * e_o),
             n_eval=acc.n_eval + wf, n_all=acc.n_all + wa,
             last_out=jnp.where(out_band & alive, t + dt_c, acc.last_out))
+        acc = metrics.count_limits(acc, wa, lim.range, lim.rate)
         (x, act, acc, _, u_last, sat), u_app = jax.lax.scan(
             plant_step, (c.x, c.act, acc, u_cmd, c.u_last, jnp.bool_(False)), k * sim.n_sub + jnp.arange(sim.n_sub))
         # Failure checks on the new state; a failed draw keeps its last good state and metrics.

@@ -3,7 +3,9 @@
 Each controller module provides ``init(model) -> cstate`` and
 ``wrench(model, cstate, x, ref, dt_c, saturated) -> (cstate, body wrench (6,))`` (``saturated``:
 an actuator was clamped during the last control period, for anti-windup); the allocation
-v = G_b^+ wrench and the inverse map v -> u are shared (``step``)."""
+v = G_b^+ wrench and the inverse map v -> u are shared (``step``). The allocation is an option of
+both controllers (``bounded.ALLOCATIONS``): 'min_norm' (the paper's, default), 'bounded' (within
+the actuator ranges) or 'bounded_rate' (also within the rate limits over one control period)."""
 from __future__ import annotations
 
 from typing import NamedTuple
@@ -14,7 +16,9 @@ import numpy as np
 
 from .. import configs
 from ..params import Params, default_params
-from . import allocation, pid, smc
+from . import allocation, bounded, pid, smc
+from .bounded import ALLOCATIONS as ALLOCATIONS
+from .bounded import get_allocation as get_allocation
 
 CONTROLLERS = {"smc": smc, "pid": pid}
 GAINS = {"smc": smc.SMCGains, "pid": pid.PIDGains}
@@ -26,6 +30,7 @@ class ControlModel(NamedTuple):
     nominal: Params
     Gb_pinv: jnp.ndarray  # (nv, 6)
     gains: NamedTuple
+    bounded: bounded.BoundedModel | None = None  # the bounds the allocation knows (None: min-norm only)
 
 
 def get_controller(kind: str):
@@ -63,37 +68,73 @@ def make_gains(kind: str, overrides: dict | None = None, dtype=jnp.float32, robu
     return GAINS[kind](**vals)
 
 
-def control_model(cfg, nominal: Params, gains) -> ControlModel:
-    """Precompute G_b^+ of the nominal model (once per draw, outside the time loop)."""
+def control_model(cfg, nominal: Params, gains, limits=None, du=None) -> ControlModel:
+    """Precompute G_b^+ of the nominal model (once per draw, outside the time loop). ``limits``
+    = (lo, hi) (nu,) actuator ranges and ``du`` (nu,) the largest change per control period
+    (rate x dt_c; None: unknown) are what the bounded allocation knows."""
     Gb = configs.G_b(cfg, nominal)
-    return ControlModel(nominal, allocation.pinv_rows(Gb, scale=nominal.k_f), gains)
+    pinv = allocation.pinv_rows(Gb, scale=nominal.k_f)
+    bm = None if limits is None else bounded.make_model(Gb, pinv, nominal.k_f, limits, du)
+    return ControlModel(nominal, pinv, gains, bm)
 
 
-def step(cfg, kind: str, model: ControlModel, cstate, x, ref, dt_c, saturated=False):
-    """One control update: (cstate, u_cmd). u = inverse(G_b^+ w_b)."""
+def step_limited(cfg, kind: str, model: ControlModel, cstate, x, ref, dt_c, saturated=False, alloc="min_norm",
+                 u_prev=None):
+    """One control update: (cstate, u_cmd, bounded.Activity or None). ``alloc`` (static): 'min_norm'
+    gives u = inverse(G_b^+ w_b) (eq. psudo2, ucomp); 'bounded' / 'bounded_rate' the bound-aware
+    allocation (``bounded.allocate``), which needs ``model.bounded`` and ``u_prev`` (the last command).
+    The activity flags say whether the min-norm command left a range or the rate box."""
     cstate, wb = CONTROLLERS[kind].wrench(model, cstate, x, ref, dt_c, jnp.asarray(saturated))
-    return cstate, configs.inverse(cfg, model.Gb_pinv @ wb)
+    v_star = model.Gb_pinv @ wb
+    u_mn = configs.inverse(cfg, v_star)
+    bm = model.bounded
+    if alloc == "min_norm":
+        act = None if bm is None or u_prev is None else bounded.activity(cfg, bm, u_mn, u_prev)
+        return cstate, u_mn, act
+    if bm is None:
+        raise ValueError(f"allocation {alloc!r} needs the actuator limits: build the model with "
+                         f"control_model(cfg, nominal, gains, limits)")
+    u_prev = u_mn if u_prev is None else u_prev
+    u, act = bounded.allocate(cfg, bm, v_star, wb / model.nominal.k_f, u_prev, alloc == "bounded_rate")
+    return cstate, u, act
+
+
+def step(cfg, kind: str, model: ControlModel, cstate, x, ref, dt_c, saturated=False, alloc="min_norm", u_prev=None):
+    """One control update: (cstate, u_cmd). u = inverse(G_b^+ w_b), or the bounded allocation."""
+    cstate, u, _ = step_limited(cfg, kind, model, cstate, x, ref, dt_c, saturated, alloc, u_prev)
+    return cstate, u
 
 
 class Controller:
     """A bound controller for use outside omnijax's rollout (external plants, MuJoCo)."""
 
-    def __init__(self, kind, cfg, nominal=None, gains=None, robust=True, dt_c=1e-3):
+    def __init__(self, kind, cfg, nominal=None, gains=None, robust=True, dt_c=1e-3, allocation="min_norm",
+                 limits=None, rates=None):
         self.kind = get_controller(kind)
+        self.allocation = get_allocation(allocation)
         self.cfg = configs.get_config(cfg) if isinstance(cfg, str) else cfg
         configs.require_full_rank(self.cfg, f"the {self.kind} controller")
         nominal = default_params(jax.dtypes.canonicalize_dtype(jnp.float64)) if nominal is None else nominal
         g = gains if isinstance(gains, GAINS[self.kind]) else make_gains(self.kind, gains, nominal.m.dtype, robust)
-        self.model = control_model(self.cfg, nominal, g)
+        if self.allocation != "min_norm" and limits is None:
+            from ..rollout import default_limits
+
+            limits = default_limits(self.cfg, dtype=nominal.m.dtype)
+        du = None if rates is None else jnp.asarray(rates, nominal.m.dtype) * dt_c
+        self.model = control_model(self.cfg, nominal, g, limits, du)
         self.dt_c = dt_c
 
     def init(self):
         return CONTROLLERS[self.kind].init(self.model)
 
-    def step(self, cstate, x, ref, saturated=False):
-        return step(self.cfg, self.kind, self.model, cstate, x, ref, self.dt_c, saturated)
+    def step(self, cstate, x, ref, saturated=False, u_prev=None):
+        """(cstate, u_cmd); ``u_prev`` (the last command) is used by the bounded allocations."""
+        return step(self.cfg, self.kind, self.model, cstate, x, ref, self.dt_c, saturated, self.allocation, u_prev)
 
 
-def make_controller(kind, cfg, nominal=None, gains=None, robust=True, dt_c=1e-3) -> Controller:
-    """Controller ``kind`` ('smc' or 'pid') for configuration ``cfg`` with its nominal model."""
-    return Controller(kind, cfg, nominal, gains, robust, dt_c)
+def make_controller(kind, cfg, nominal=None, gains=None, robust=True, dt_c=1e-3, allocation="min_norm",
+                    limits=None, rates=None) -> Controller:
+    """Controller ``kind`` ('smc' or 'pid') for configuration ``cfg`` with its nominal model;
+    ``allocation`` 'min_norm' (default), 'bounded' or 'bounded_rate' with ``limits`` (lo, hi) (default
+    ``rollout.default_limits``) and servo/rotor ``rates`` (nu,) per second (bounded_rate)."""
+    return Controller(kind, cfg, nominal, gains, robust, dt_c, allocation, limits, rates)

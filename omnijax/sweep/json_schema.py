@@ -91,6 +91,12 @@ def schema() -> dict:
     sim["dtype"] = {"enum": ["float32", "float64"], "default": "float32"}
     if "initial" in sim:
         sim["initial"] = {"enum": ["reference", "rest"], "default": engine.SIM_DEFAULTS["initial"]}
+    if "allocation" in sim:
+        from ..control.bounded import ALLOCATIONS
+
+        sim["allocation"] = {"enum": list(ALLOCATIONS), "default": engine.SIM_DEFAULTS["allocation"],
+                             "description": "min_norm: the paper's G_b^+ w; bounded: within the actuator ranges; "
+                                            "bounded_rate: also within the rate limits over one control period"}
     sim["control_dt"] = {"type": "number", "exclusiveMinimum": 0, "description": "s, a whole multiple of dt"}
     crit = {k: {"type": "number", "exclusiveMinimum": 0, "default": p.default}
             for k, p in inspect.signature(rollout.default_criteria).parameters.items() if k != "dtype"}

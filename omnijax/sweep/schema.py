@@ -134,6 +134,10 @@ def _check_sim(source, raw, sim_defaults):
             return _choice(source, path, v, ("float32", "float64"))
         if key == "initial":
             return _choice(source, path, v, ("reference", "rest"))
+        if key == "allocation":
+            from ..control.bounded import ALLOCATIONS
+
+            return _choice(source, path, v, ALLOCATIONS)
         return _number(source, path, v, lo=0, strict=key != "eval_start")
 
     sim = _section(source, raw, "sim", {**sim_defaults, "control_dt": None}, value)
