@@ -61,7 +61,7 @@ ALLOCATIONS = ("min_norm", "bounded", "bounded_rate")
 (1) within the range bounds and the actuators' rate limits over one control period."""
 
 ITERATIONS = 40  # Dykstra iterations (reference method only)
-NEWTON_STEPS = 6  # semismooth Newton steps (benchmarks/README.md, "Bound-aware allocation")
+NEWTON_STEPS = 3  # semismooth Newton steps: 2 solve every reachable case measured, 1 spare (benchmarks/README.md)
 MOMENT_WEIGHT = 10.0  # S = diag(1, 1, 1, 10, 10, 10): a 1 N m moment error counts as a 10 N force error
 EPS = {"float32": 1e-8, "float64": 1e-12}  # penalty eps, relative to the largest diagonal of G~ G~^T, per dtype
 
