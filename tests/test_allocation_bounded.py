@@ -16,10 +16,11 @@ from omnijax.sweep.schema import SweepError
 EDGE = {"kind": "hover", "position": [0.0, 0.0, 2.0], "attitude_deg": [10.0, 85.0, 30.0]}
 
 
-def _fly(config, maneuver, alloc, duration, controller="smc", perturbations=None, dt=1e-3):
+def _fly(config, maneuver, alloc, duration, controller="smc", perturbations=None, dt=1e-3, initial="reference"):
     view = S.cell_view(config, controller, maneuver, duration=duration, eval_start=0.0, dt=dt,
                        perturbations_spec=perturbations)
     view["sim"]["allocation"] = alloc
+    view["sim"]["initial"] = initial
     return S.fly(S.check_view(view))
 
 
@@ -210,3 +211,19 @@ def test_min_norm_pinv_unchanged_by_the_model_extension():
     np.testing.assert_allclose(np.asarray(model.Gb_pinv), np.asarray(allocation.pinv_rows(Gb, scale=p.k_f)))
     assert jax.tree.structure(control.control_model(cfg, p, model.gains)).num_leaves < \
         jax.tree.structure(model).num_leaves
+
+
+def test_bounded_rate_closed_loop_keeps_the_servo_slew_limit():
+    """bounded_rate with a 150 deg/s servo slew limit (servo_delay, reading slew_rate, 0.4 s per
+    60 deg) on maneuver 3 started at rest (a transient that asks for fast servos): no servo command
+    moves more than 150 deg/s x dt_c from the previous one, the flight stays ok, and the rate
+    activity is reported apart from the range activity. (Once limited, the command trails the
+    min-norm one and catches up at the slew limit, so the rate stays active for a while: ~10 %.)"""
+    spec = [{"kind": "servo_delay", "magnitude": 0.4}]
+    r = _fly("tilt_hedral", "m3", "bounded_rate", 3.0, perturbations=spec, initial="rest")
+    m = r.metrics
+    assert m["status"] == 0, m
+    step = np.abs(np.diff(r.u[:, 4:], axis=0)).max()
+    assert step <= math.radians(150.0) * 1e-3 * (1 + 1e-5), f"servo step {math.degrees(step)} deg in 1 ms"
+    assert 0.0 < m["rate_limited_frac"] < 0.5 and m["range_limited_frac"] == 0.0, m
+    assert m["rms_att_deg"] < 1.0 and m["rms_pos"] < 0.1, m
