@@ -6,7 +6,6 @@ and every cell that shares its static ``Sim``. Draw ``i`` always uses the key
 """
 from __future__ import annotations
 
-import functools
 from collections.abc import Callable
 
 import jax
@@ -14,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, PartitionSpec as P
 
-from . import control, perturbations, trajectories
+from . import compiled, control, perturbations, trajectories
 from .params import Params, default_params, validate
 from .rollout import CellInputs, Sim, default_criteria, default_limits, rollout
 
@@ -41,7 +40,7 @@ def make_cell(sim: Sim, maneuver="m3", params: dict | Params | None = None, gain
     )
 
 
-@functools.lru_cache(maxsize=64)
+@compiled.cached
 def _chunk_fn(sim: Sim, devices: tuple) -> Callable:
     """jit(shard_map(vmap(rollout))) for one static Sim over ``devices``."""
 

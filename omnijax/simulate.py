@@ -24,6 +24,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from . import compiled
+
 RECORD_BUDGET = 1 << 30  # bytes of time series a replay may record for the lanes of one device
 COMPARED = ("status", "rms_pos", "max_pos", "rms_att_deg", "max_att_deg", "settling_time", "pcf", "npcf",
             "chatter_omega", "chatter_beta", "chatter_gamma", "sat_omega_frac", "sat_angle_frac", "fail_time",
@@ -84,21 +86,29 @@ def _result(out, sampled, series, names, lane=None) -> Result:
     return Result(t, x, xr, u, ua, conv(out), conv(sampled), names)
 
 
+@compiled.cached
+def _flight(sim):
+    """The compiled, unbatched rollout of one static Sim (bounded cache: omnijax.compiled)."""
+    import jax
+
+    from . import rollout
+
+    return jax.jit(lambda inputs, kappa, key: rollout.rollout(sim, inputs, kappa, key))
+
+
 def fly(cell: dict, draw: int = 0, robust: bool = True) -> Result:
     """One draw of a cell, unbatched, with its time series."""
-    import jax
     import jax.numpy as jnp
 
-    from . import engine, perturbations, rollout
+    from . import engine, perturbations
 
     sim, inputs = engine.build(cell)
     sim = sim._replace(record=True)
     if not robust and sim.controller == "smc":
         inputs = inputs._replace(gains=inputs.gains._replace(k=jnp.zeros_like(inputs.gains.k)))
     f = inputs.nominal.m.dtype
-    fn = jax.jit(rollout.rollout, static_argnums=0)
-    out, sampled, series = fn(sim, inputs, jnp.asarray(float(cell.get("kappa", 1.0)), f),
-                              perturbations.draw_key(int(cell.get("seed", 0)), int(draw)))
+    out, sampled, series = _flight(sim)(inputs, jnp.asarray(float(cell.get("kappa", 1.0)), f),
+                                        perturbations.draw_key(int(cell.get("seed", 0)), int(draw)))
     return _result(out, sampled, series, sim.cfg.input_names)
 
 
@@ -181,7 +191,7 @@ def _batched(cell: dict, lanes, lane: int, record: bool, n_dev: int):
     import jax
     import jax.numpy as jnp
 
-    from . import engine, perturbations, runner
+    from . import engine, metrics, perturbations, runner
 
     sim, inputs = engine.build(cell)
     sim = sim._replace(record=record)
@@ -191,7 +201,7 @@ def _batched(cell: dict, lanes, lane: int, record: bool, n_dev: int):
     fn = runner._chunk_fn(sim, tuple(jax.local_devices()[:n_dev]))
     quantiles = jnp.full((n, len(perturbations.NAMES)), jnp.nan, f)
     res = fn(inputs, jnp.full((n,), float(cell.get("kappa", 1.0)), f), jnp.asarray(idx, jnp.uint32),
-             jnp.uint32(int(cell.get("seed", 0))), quantiles)
+             jnp.uint32(int(cell.get("seed", 0))), quantiles, jnp.full((n, len(metrics.DECIDABLE)), jnp.inf, f))
     if record:
         return _result(*res, sim.cfg.input_names, lane=lane)
     conv = lambda d: {k: np.asarray(v)[lane].item() for k, v in d.items()}  # noqa: E731

@@ -1,4 +1,6 @@
 """Issue 2: configurations, input maps, plant, input-affine form, integration, bad input."""
+import os
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -168,3 +170,38 @@ def test_singular_attitude_is_a_status():
         assert np.all(np.isnan(res[k])), k
     for k in ("rms_pos_flown", "npcf_flown", "flown_time", "fail_time"):  # what it flew: finite, not NaN
         assert np.all(np.isfinite(res[k])), k
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/maps"), reason="counts Linux memory maps")
+def test_compiled_cache_is_bounded_and_releases_code(monkeypatch):
+    """Each XLA:CPU executable holds memory maps (a rollout ~1400) and a process may hold
+    vm.max_map_count (65530): omnijax.compiled keeps SIZE functions, and evicting one unmaps
+    its code, where keeping them all grows the maps with every executable."""
+    import gc
+
+    from omnijax import compiled
+
+    def nmaps():
+        with open(f"/proc/{os.getpid()}/maps") as fh:
+            return sum(1 for _ in fh)
+
+    def build(k):
+        return jax.jit(lambda x: jax.lax.fori_loop(0, 10, lambda i, y: jnp.sin(y) * k + jnp.cos(y * i), x))
+
+    monkeypatch.setattr(compiled, "SIZE", 2)
+    bounded = compiled.cached(build)
+    x = jnp.ones(4)
+    for k in range(3):
+        bounded(float(k))(x)
+    before = nmaps()
+    for k in range(3, 33):
+        bounded(float(k))(x)
+    gc.collect()
+    after_bounded = nmaps()
+    kept = [build(float(k)) for k in range(33, 63)]
+    for f in kept:
+        f(x)
+    after_kept = nmaps()
+    assert after_bounded - before <= 6, (before, after_bounded)
+    assert after_kept - after_bounded >= 30, (after_bounded, after_kept)  # the check can see executables
+    assert bounded(32.0) is bounded(32.0)  # memoised

@@ -18,7 +18,6 @@ RK4 with ``substeps`` steps per control period, float64. ``gyro`` selects omnija
 """
 from __future__ import annotations
 
-import functools
 import time
 from typing import NamedTuple
 
@@ -29,7 +28,7 @@ import jax
 jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 
-from .. import configs  # noqa: E402
+from .. import compiled, configs  # noqa: E402
 from ..params import default_params  # noqa: E402
 from . import mujoco_model  # noqa: E402
 
@@ -170,7 +169,7 @@ def _build_runner(cfg_name, n, dt, tau, substeps, robust, with_gyro, params=None
     return run, ctrl, x0, y0
 
 
-_cached_runner = functools.lru_cache(maxsize=16)(_build_runner)  # default parameters only
+_cached_runner = compiled.cached(_build_runner)  # default parameters only
 
 
 def run_omnijax(cfg_name, params=None, duration=10.0, dt=1e-3, tau=TAU, substeps=1, robust=ROBUST,
@@ -208,17 +207,15 @@ def open_loop(cfg_name, params, x0, y0, commands, dt=1e-3, tau=TAU, substeps=1, 
         raise ValueError(f"gyro must be one of {GYRO_MODES}, got {gyro!r}")
     pkey = tuple((k, tuple(np.ravel(np.asarray(v)).tolist())) for k, v in params._asdict().items())
     key = (cfg.name, pkey, float(dt), float(tau), int(substeps), gyro != "off")
-    if key not in _OPEN_LOOP:
-        _OPEN_LOOP[key] = _open_loop_runner(cfg.name, params, *key[2:])
-    run = _OPEN_LOOP[key]
+    run = _open_loop_runner(*key)
     xs = run(jnp.asarray(x0), jnp.asarray(y0), jnp.asarray(commands), jnp.asarray(0.0 if gyro == "no_dh" else 1.0))
     return np.concatenate([np.asarray(x0, dtype=np.float64)[None], np.asarray(xs)])
 
 
-_OPEN_LOOP = {}  # compiled open-loop runs by (config, parameter values, dt, tau, substeps, gyro)
-
-
-def _open_loop_runner(cfg_name, params, dt, tau, substeps, with_gyro):
+@compiled.cached
+def _open_loop_runner(cfg_name, pkey, dt, tau, substeps, with_gyro):
+    """Compiled open-loop run, by (config, parameter values, dt, tau, substeps, gyro)."""
+    params = default_params(jnp.float64, **{k: (v[0] if len(v) == 1 else list(v)) for k, v in pkey})
     period = omnijax_period(configs.get_config(cfg_name), params, dt, tau, substeps, "full" if with_gyro else "off")
 
     def run(x0, y0, commands, w):
