@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import os
 
-os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=%d" % (os.cpu_count() or 1))
+os.environ.setdefault("XLA_FLAGS", f"--xla_force_host_platform_device_count={os.cpu_count() or 1}")
 
 import argparse  # noqa: E402
 import json  # noqa: E402
@@ -40,8 +40,7 @@ import numpy as np  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
-from omnijax import perturbations, runner  # noqa: E402
-from omnijax import rollout as R  # noqa: E402
+from omnijax import perturbations, rollout as R, runner  # noqa: E402
 from omnijax.control import smc  # noqa: E402
 
 STATE = ("X", "Y", "Z", "phi", "theta", "psi", "Xd", "Yd", "Zd", "phid", "thetad", "psid")
@@ -129,7 +128,8 @@ def omnijax_4096(core_json: str | None) -> dict:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=2.0, help="simulated seconds (agreement and NumPy timing)")
-    ap.add_argument("--tol", type=float, default=1e-12, help="max |x_omnijax - x_numpy| allowed, float64 (round-off level)")
+    ap.add_argument("--tol", type=float, default=1e-12,
+                    help="max |x_omnijax - x_numpy| allowed, float64 (round-off level)")
     ap.add_argument("--numpy-repeats", type=int, default=3)
     ap.add_argument("--core-json", help="core.py records with batch 4096 / none (else measured)")
     ap.add_argument("--no-timing", action="store_true", help="agreement only")

@@ -22,8 +22,7 @@ import yaml
 
 from .sweep import expand, io
 from .sweep.executors import check_local_devices, make_executor
-from .sweep.run import collect, parse_shard
-from .sweep.run import run as run_folder
+from .sweep.run import collect, parse_shard, run as run_folder
 from .sweep.schema import SweepError, _sci, check, read
 
 API_NAMES = {"out": "out=", "resume": "resume=True", "force": "force=True"}

@@ -5,12 +5,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from paper_matrices import paper_Gb
 
 from omnijax import configs, frames, plant, rollout, runner
 from omnijax.control import allocation
 from omnijax.integrate import rk4_step
 from omnijax.params import default_params, hover_speed
-from paper_matrices import paper_Gb
 
 F64 = jnp.float64
 P64 = default_params(F64)
@@ -65,7 +65,7 @@ def test_affine_form_matches_autodiff(name):
     rng = np.random.default_rng(2)
     for _ in range(10):
         x = random_state(rng)
-        acc_of_v = lambda v: plant.accelerations_from_wrench(P64, x, configs.G_b(cfg, P64) @ v)  # noqa: E731
+        acc_of_v = lambda v, x=x: plant.accelerations_from_wrench(P64, x, configs.G_b(cfg, P64) @ v)  # noqa: E731
         v = jnp.asarray(rng.normal(size=cfg.nv) * 4e5)
         G_ad = jax.jacfwd(acc_of_v)(v)
         b_ad = acc_of_v(v) - G_ad @ v

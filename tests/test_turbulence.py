@@ -200,7 +200,8 @@ def _band_ratios(P, ref, k_lo, k_hi, n_bands=30):
 def test_psd_matches_mil_spectrum(runs, comp):
     """Averaged Hann periodogram of B stationary runs vs the analytic MIL-F-8785C PSD, aliased at
     the 100 Hz sampling (aliasing is 3.4 % at 1/5 Nyquist, 75 % at 0.8 Nyquist), from 0.04 rad/s
-    (below the u corner V/L_u = 0.55 rad/s) to 0.8 Nyquist. Hann leakage bias < 1.5e-3 there (exact windowed expectation), allowed 2e-3."""
+    (below the u corner V/L_u = 0.55 rad/s) to 0.8 Nyquist. Hann leakage bias < 1.5e-3 there (exact
+    windowed expectation), allowed 2e-3."""
     f, g = runs
     i = COMP.index(comp)
     s, L, V = float(f.sigma[i]), float(f.L[i]), float(f.V)

@@ -8,20 +8,11 @@
 
 The friendlier front door is ``omnijax.run`` / ``omnijax.load`` (``omnijax.api``).
 """
-from .executors import DaskExecutor as DaskExecutor
-from .executors import LocalExecutor as LocalExecutor
-from .executors import run_part as run_part
-from .expand import cells as cells
-from .expand import check_cells as check_cells
-from .expand import label_columns as label_columns
-from .expand import summary as summary
-from .io import read as read
-from .io import sweep_hash as sweep_hash
-from .run import collect as collect
-from .run import run as run
-from .schema import SweepError as SweepError
-from .schema import check as check
-from .schema import load as load
+from .executors import DaskExecutor as DaskExecutor, LocalExecutor as LocalExecutor, run_part as run_part
+from .expand import cells as cells, check_cells as check_cells, label_columns as label_columns, summary as summary
+from .io import read as read, sweep_hash as sweep_hash
+from .run import collect as collect, run as run
+from .schema import SweepError as SweepError, check as check, load as load
 
 __all__ = ["DaskExecutor", "LocalExecutor", "SweepError", "cells", "check", "check_cells", "collect", "label_columns",
            "load", "read", "run", "run_part", "summary", "sweep_hash"]

@@ -67,7 +67,7 @@ def perturbation_label(specs, e_nominal: float = 0.05) -> str:
     from .. import perturbations
 
     parts = []
-    for given, full in zip(specs, perturbations.normalize(specs, "perturbations", e_nominal)):
+    for full in perturbations.normalize(specs, "perturbations", e_nominal):
         default = perturbations.normalize([full["kind"]], "perturbations", e_nominal)[0]
         diff = [magnitude_label(full["magnitude"])] if full["magnitude"] != default["magnitude"] else []
         diff += [f"{k}={v if isinstance(v, str) else _number(v)}" for k, v in full.items()

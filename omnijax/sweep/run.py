@@ -135,7 +135,7 @@ def claim(folder: Path, sweep: dict, h: str, total: int, resume=False, force=Fal
 
 
 def manifest(sweep: dict, h: str, source: str, cells: list[dict], total: int, old: dict | None) -> dict:
-    now = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+    now = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
     v = io.versions()
     labels = expand.label_columns(sweep)
     return dict(format=1, name=sweep["name"], hash=h, source=source,

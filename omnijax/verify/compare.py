@@ -15,9 +15,8 @@ import os
 import time
 from typing import NamedTuple
 
-import numpy as np
-
 import jax
+import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
@@ -202,7 +201,7 @@ def plot(c: Comparison, path: str) -> str:
         a.plot(oj.t, oj.u[:, n], f"C{n}", lw=2, alpha=0.6)
         a.plot(mj.t, mj.u[:, n], f"C{n}--", lw=1)
     a.set_ylabel("omega_n (rad/s)  solid: omnijax, dashed: MuJoCo")
-    for j, (a, lo) in enumerate(((ax[2, 1], 4), (ax[2, 2], 8))):
+    for a, lo in ((ax[2, 1], 4), (ax[2, 2], 8)):
         if lo >= nu:
             a.axis("off")
             continue

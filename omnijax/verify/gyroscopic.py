@@ -21,9 +21,8 @@ from __future__ import annotations
 import time
 from typing import NamedTuple
 
-import numpy as np
-
 import jax
+import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
@@ -278,6 +277,7 @@ def print_table(rows, pos_tol=POS_TOL, att_tol=ATT_TOL, file=None):
             within = c.max_pos_m <= pos_tol and c.max_att_deg <= att_tol
             if g == "full":
                 ok &= within
-            lines.append(f"| {name} | {label[g]} | {c.max_pos_m:.3e} | {c.max_att_deg:.3e} | {'yes' if within else 'no'} |")
+            verdict = "yes" if within else "no"
+            lines.append(f"| {name} | {label[g]} | {c.max_pos_m:.3e} | {c.max_att_deg:.3e} | {verdict} |")
     print("\n".join(lines), file=file)
     return ok
