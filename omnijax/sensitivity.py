@@ -81,7 +81,9 @@ def responses(h: pd.DataFrame, diverge_pos=5.0, diverge_att_deg=90.0) -> tuple[d
     sample (status not ok) has no whole-flight metric: its rms_pos and rms_att_deg are censored at
     the failure thresholds (criteria.diverge_pos, diverge_att_deg), its npcf at the largest of
     the cell's ok samples; with any failure, the indicator ``stable`` is an output too."""
-    ok = h["status"].to_numpy() == 0
+    from .metrics import OK
+
+    ok = h["status"].to_numpy() == OK
     out = {}
     for name in OUTPUTS:
         y = h[name].to_numpy(float)

@@ -106,7 +106,7 @@ def test_control_rate_zero_order_hold():
     sim = rollout.make_sim("hedral", "smc", duration=10.0, dt=1e-3, control_dt=2e-3, eval_start=5.0)
     assert sim.n_sub == 2 and sim.n_steps == 5000
     res = runner.run_draws(sim, runner.make_cell(sim, "m3"), 0, np.arange(2), chunk=2)
-    assert res["status"][0] == 0 and res["rms_pos"][0] < 1e-3
+    assert res["status"][0] == metrics.OK and res["rms_pos"][0] < 1e-3
 
 
 def test_saturation_fraction_reported():
@@ -115,7 +115,7 @@ def test_saturation_fraction_reported():
     sim = rollout.make_sim("hedral", "smc", duration=1.5, dt=1e-3)
     res = runner.run_draws(sim, runner.make_cell(sim, "m3", omega_max=650.0, angle_max_deg=5.0), 0, np.arange(2),
                            chunk=2)
-    assert res["status"][0] == 0 and res["sat_omega_frac"][0] > 0.1 and res["sat_angle_frac"][0] > 0.1
+    assert res["status"][0] == metrics.OK and res["sat_omega_frac"][0] > 0.1 and res["sat_angle_frac"][0] > 0.1
     free = runner.run_draws(sim, runner.make_cell(sim, "m3"), 0, np.arange(2), chunk=2)
     assert free["sat_omega_frac"][0] == 0.0 and free["sat_angle_frac"][0] == 0.0
 

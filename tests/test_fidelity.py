@@ -208,7 +208,7 @@ def test_slew_rate_reading_destabilises_at_a_lower_gain_than_the_lag():
 
     def first_unstable(pert):
         r = _run("hedral", pert, draws=len(kappas), kappa=kappas, eval_start=0.0, initial="rest")
-        bad = (r["status"] != 0) | ~(r["rms_att_deg"] < 1.0)
+        bad = (r["status"] != metrics.OK) | ~(r["rms_att_deg"] < 1.0)
         return kappas[np.argmax(bad)] if bad.any() else np.inf
 
     slew = first_unstable([{"kind": "servo_delay", "reading": "slew_rate", "magnitude": 0.4}])

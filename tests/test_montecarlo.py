@@ -4,7 +4,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from omnijax import engine, perturbations, rollout, runner
+from omnijax import engine, metrics, perturbations, rollout, runner
 from omnijax.params import default_params
 
 F64 = jnp.float64
@@ -159,7 +159,7 @@ def test_diverged_draw_is_flagged_and_others_untouched():
     kap = np.full(6, 10.0)
     kap[2] = -200.0  # a destabilising gain for draw 2 only
     bad = runner.run_draws(sim, cell, 0, draws, kappa=kap, chunk=6)
-    assert bad["status"][2] != 0 and np.isfinite(bad["fail_time"][2])
+    assert bad["status"][2] != metrics.OK and np.isfinite(bad["fail_time"][2])
     # honest rows: the failed draw has no whole-flight metric, only what it flew
     assert np.isnan(bad["rms_pos"][2]) and np.isnan(bad["npcf"][2]) and np.isfinite(bad["rms_pos_flown"][2])
     assert bad["flown_time"][2] == pytest.approx(bad["fail_time"][2])

@@ -7,7 +7,7 @@ import pytest
 
 pytest.importorskip("SALib")
 
-from omnijax import bisect, engine, sensitivity  # noqa: E402
+from omnijax import bisect, engine, metrics, sensitivity  # noqa: E402
 
 # Ishigami, a = 7, b = 0.1, x_i ~ U(-pi, pi): analytic first-order and total indices.
 A, B = 7.0, 0.1
@@ -95,7 +95,7 @@ def test_rows_of_a_real_cell_follow_the_design():
     np.testing.assert_allclose(df["Jxx_plant"], 0.01 * (1 - 0.2 + 0.4 * X[:, 1]), rtol=1e-5)
     np.testing.assert_allclose(df["q_mass"], X[:, 0])
     assert set(df["pass"]) <= {0.0, 1.0} and (df["factors"] == "mass+inertia").all()
-    assert (df["baseline_status"] == 0).all() and set(bisect.BASELINE_COLUMNS) <= {
+    assert (df["baseline_status"] == metrics.OK).all() and set(bisect.BASELINE_COLUMNS) <= {
         c[len("baseline_"):] for c in df.columns if c.startswith("baseline_")}
     table, text = sensitivity.sensitivity_table(df)
     assert list(table["factor"]) == ["mass", "inertia"] and "8 samples (N = 2, D = 2)" in text
