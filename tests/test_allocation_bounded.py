@@ -7,8 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from omnijax import configs, control, plant, rollout
-from omnijax import simulate as S
+from omnijax import configs, control, plant, rollout, simulate as S
 from omnijax.control import allocation, bounded
 from omnijax.params import default_params
 from omnijax.sweep.schema import SweepError
@@ -117,7 +116,8 @@ def test_bounded_allocation_is_the_min_norm_point_within_the_bounds(config):
     for att in atts:
         w = _hover_wrench(p, att)
         u, _ = _allocate(cfg, model, w)
-        assert np.all(np.asarray(u) >= np.asarray(lim[0]) - 1e-12) and np.all(np.asarray(u) <= np.asarray(lim[1]) + 1e-12)
+        assert np.all(np.asarray(u) >= np.asarray(lim[0]) - 1e-12), f"{config} at {att}: below a bound"
+        assert np.all(np.asarray(u) <= np.asarray(lim[1]) + 1e-12), f"{config} at {att}: above a bound"
         v_ref = _dykstra(cfg, model.bounded, model.Gb_pinv @ w, lim[0], lim[1])
         u_ref = jnp.clip(configs.inverse(cfg, v_ref), lim[0], lim[1])
         res_ref = float(jnp.linalg.norm(configs.wrench(cfg, p, u_ref) - w))
@@ -227,3 +227,19 @@ def test_bounded_rate_closed_loop_keeps_the_servo_slew_limit():
     assert step <= math.radians(150.0) * 1e-3 * (1 + 1e-5), f"servo step {math.degrees(step)} deg in 1 ms"
     assert 0.0 < m["rate_limited_frac"] < 0.5 and m["range_limited_frac"] == 0.0, m
     assert m["rms_att_deg"] < 1.0 and m["rms_pos"] < 0.1, m
+
+
+def test_allocation_benchmark_smoke():
+    """benchmarks/allocation.py runs (tiny batch) and its accuracy columns say what the README says:
+    the default Newton solve meets every reachable wrench inside the bounds."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "allocation.py"
+    spec = importlib.util.spec_from_file_location("allocation_bench", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    res = mod.main(["--batch", "64", "--configs", "tilt_hedral", "--methods", "min_norm,newton_3"])
+    rows = {r["method"]: r for r in res["allocation"]}
+    assert rows["newton_3"]["solved_frac"] == 1.0 and rows["newton_3"]["inside_frac"] == 1.0
+    assert rows["min_norm"]["solved_frac"] <= 1.0 and res["rollout"] == []

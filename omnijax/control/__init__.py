@@ -17,8 +17,7 @@ import numpy as np
 from .. import configs
 from ..params import Params, default_params
 from . import allocation, bounded, pid, smc
-from .bounded import ALLOCATIONS as ALLOCATIONS
-from .bounded import get_allocation as get_allocation
+from .bounded import ALLOCATIONS as ALLOCATIONS, get_allocation as get_allocation
 
 CONTROLLERS = {"smc": smc, "pid": pid}
 GAINS = {"smc": smc.SMCGains, "pid": pid.PIDGains}

@@ -61,7 +61,7 @@ ALLOCATIONS = ("min_norm", "bounded", "bounded_rate")
 (1) within the range bounds and the actuators' rate limits over one control period."""
 
 ITERATIONS = 40  # Dykstra iterations (reference method only)
-NEWTON_STEPS = 3  # semismooth Newton steps: 2 solve every reachable case measured, 1 spare (benchmarks/README.md)
+NEWTON_STEPS = 3  # semismooth Newton steps: 3 solve every reachable case measured, 2 miss 0.15 % (benchmarks/README.md)
 MOMENT_WEIGHT = 10.0  # S = diag(1, 1, 1, 10, 10, 10): a 1 N m moment error counts as a 10 N force error
 EPS = {"float32": 1e-8, "float64": 1e-12}  # penalty eps, relative to the largest diagonal of G~ G~^T, per dtype
 
@@ -83,6 +83,7 @@ class BoundedModel(NamedTuple):
     Gw: jnp.ndarray  # (6, nv) S G_b / k_f, rows weighted (attitude before position)
     S: jnp.ndarray  # (6,) row weights
     eps: jnp.ndarray  # penalty of the dual Newton solve
+    gram_inv: jnp.ndarray  # (6, 6) (G~ G~^T + eps I)^{-1}, the start of the Newton solve
     null: jnp.ndarray  # (nv, nv) I - G_b^+ G_b, the projector onto the null space of G_b
     lo: jnp.ndarray  # (nu,) range lower bounds, rad/s and rad
     hi: jnp.ndarray  # (nu,) range upper bounds
@@ -99,7 +100,9 @@ def make_model(Gb, Gb_pinv, scale, limits, du=None) -> BoundedModel:
     S = jnp.asarray([1.0, 1.0, 1.0] + [MOMENT_WEIGHT] * 3, Gb.dtype)
     Gw = S[:, None] * Gs
     eps = EPS[jnp.dtype(Gb.dtype).name] * jnp.max(jnp.sum(Gw * Gw, axis=1))
-    return BoundedModel(Gs, Gw, S, eps, null, lo, hi, du)
+    L = allocation._cholesky(Gw @ Gw.T + eps * jnp.eye(6, dtype=Gb.dtype), 6)
+    gram_inv = allocation._cho_solve(L, jnp.eye(6, dtype=Gb.dtype), 6)  # once per draw
+    return BoundedModel(Gs, Gw, S, eps, gram_inv, null, lo, hi, du)
 
 
 def _matvec(M, x):
@@ -252,25 +255,31 @@ def solve_newton(cfg, bm: BoundedModel, w_s, lo, hi, iterations: int = NEWTON_ST
     eps = bm.eps
     rhs = bm.S * w_s
 
-    def jac(D):
+    # Small products as elementwise multiply-and-reduce: one fusion under vmap, no batched dot.
+    def GT(mu):  # G~^T mu (nv,)
+        return (G * mu[:, None]).sum(axis=0)
+
+    def Gx(v):  # G~ v (6,)
+        return (G * v[None, :]).sum(axis=1)
+
+    def jac(D):  # G~ D G~^T + eps I, D block-diagonal per rotor
         J = eps * jnp.eye(n, dtype=G.dtype)
-        for i, Gi in enumerate(Gc):
-            for j, Gj in enumerate(Gc):
-                J = J + (Gi * D[i][j][None, :]) @ Gj.T
+        for j, Gj in enumerate(Gc):
+            GDj = sum(Gi * D[i][j][None, :] for i, Gi in enumerate(Gc))  # (6, 4)
+            J = J + (GDj[:, None, :] * Gj[None, :, :]).sum(axis=-1)
         return J
 
     def body(_, mu):
-        v, D = project_jac(cfg, G.T @ mu, lo, hi)
-        F = G @ v + eps * mu - rhs
+        v, D = project_jac(cfg, GT(mu), lo, hi)
+        F = Gx(v) + eps * mu - rhs
         L = allocation._cholesky(jac(D), n)
         return mu - allocation._cho_solve(L, F, n)
 
-    L0 = allocation._cholesky(G @ G.T + eps * jnp.eye(n, dtype=G.dtype), n)
-    mu0 = allocation._cho_solve(L0, rhs, n)  # the min-norm dual: G~^T mu0 = v*
+    mu0 = (bm.gram_inv * rhs[None, :]).sum(axis=1)  # the min-norm dual: G~^T mu0 = v*
     mu = jax.lax.fori_loop(0, iterations, body, mu0)
-    v = project(cfg, G.T @ mu, lo, hi)
+    v = project(cfg, GT(mu), lo, hi)
     # A breakdown of the 6x6 factorisation (never seen; guarded all the same) falls back to P_C(v*).
-    return jnp.where(jnp.all(jnp.isfinite(v)), v, project(cfg, G.T @ mu0, lo, hi))
+    return jnp.where(jnp.all(jnp.isfinite(v)), v, project(cfg, GT(mu0), lo, hi))
 
 
 def allocate(cfg, bm: BoundedModel, v_star, w_s, u_prev, use_rate: bool, iterations: int = NEWTON_STEPS):
