@@ -55,7 +55,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from omnijax import perturbations, runner  # noqa: E402
+from omnijax import metrics, perturbations, runner  # noqa: E402
 from omnijax import rollout as R  # noqa: E402
 
 # configs.rank() builds float64 params without x64 enabled: harmless here (rank check only).
@@ -81,8 +81,10 @@ def specs(unc: str) -> list:
 
 
 def make(batch: int, unc: str, duration: float, dtype=jnp.float32, record=False):
+    """Sim and cell of the workload; every draw flies the whole flight (``early_stop=False``): the
+    figure is the cost of a step, not shortened by draws that diverged (all of batch 1 "all")."""
     sim = R.make_sim("hedral", "smc", duration=duration, dt=DT, control_dt=DT, eval_start=0.0,
-                     max_delay=perturbations.max_delay_steps(specs(unc), DT), record=record)
+                     max_delay=perturbations.max_delay_steps(specs(unc), DT), record=record)._replace(early_stop=False)
     cell = runner.make_cell(sim, "m3", perturbations_spec=specs(unc), dtype=dtype)
     return sim, cell
 
@@ -90,7 +92,8 @@ def make(batch: int, unc: str, duration: float, dtype=jnp.float32, record=False)
 def chunk_args(cell, batch: int, seed: int = 0):
     f = cell.nominal.m.dtype
     quantiles = jnp.full((batch, len(perturbations.NAMES)), jnp.nan, f)  # NaN: magnitudes drawn at random
-    return (cell, jnp.ones(batch, f), jnp.arange(batch, dtype=jnp.uint32), jnp.uint32(seed), quantiles)
+    bounds = jnp.full((batch, len(metrics.DECIDABLE)), jnp.inf, f)  # no early stop on a criterion
+    return (cell, jnp.ones(batch, f), jnp.arange(batch, dtype=jnp.uint32), jnp.uint32(seed), quantiles, bounds)
 
 
 def cpu_model() -> str:
@@ -162,10 +165,17 @@ def step_body(sim, cell, batch: int):
     keys = jax.vmap(lambda i: perturbations.draw_key(jnp.uint32(0), i))(jnp.arange(batch, dtype=jnp.uint32))
     fn = jax.vmap(lambda k, key: R.rollout(sim, cell, k, key))
     cj = jax.make_jaxpr(fn)(jnp.ones(batch, cell.nominal.m.dtype), keys)
-    scans = [e for e in cj.jaxpr.eqns if e.primitive.name == "scan" and e.params["length"] == sim.n_steps]
-    if len(scans) != 1:
-        raise RuntimeError(f"expected one top-level scan of length {sim.n_steps}, found {len(scans)}")
-    return scans[0].params["jaxpr"], fn, (jnp.ones(batch, cell.nominal.m.dtype), keys)
+    # The time loop is a scan over blocks of a scan over control steps (rollout.BLOCK_STEPS).
+    block = min(R.BLOCK_STEPS, sim.n_steps)
+
+    def scans(jaxpr, length):
+        return [e for e in jaxpr.eqns if e.primitive.name == "scan" and e.params["length"] == length]
+
+    inner = [i for o in scans(cj.jaxpr, -(-sim.n_steps // block)) for i in scans(o.params["jaxpr"].jaxpr, block)]
+    if len(inner) != 1:
+        raise RuntimeError(f"expected one top-level scan over blocks holding a scan of {block} control steps, "
+                           f"found {len(inner)}")
+    return inner[0].params["jaxpr"], fn, (jnp.ones(batch, cell.nominal.m.dtype), keys)
 
 
 def cost_per_step(unc: str = "none", batch: int = 64, hlo_path: str | None = None) -> dict:

@@ -17,7 +17,7 @@ from dataclasses import asdict, dataclass, fields, replace
 import numpy as np
 import pandas as pd
 
-from . import perturbations, runner, stats
+from . import metrics, perturbations, runner, stats
 
 # Relative tolerances: result column <= baseline column + tolerance.
 RELATIVE = dict(settle_tol="settling_time", rms_pos_tol="rms_pos", max_pos_tol="max_pos",
@@ -91,6 +91,20 @@ class PassCriterion:
                 ok &= np.asarray(res[col], float) <= lim
         return ok
 
+    def bounds(self, base: dict) -> np.ndarray:
+        """(len(metrics.DECIDABLE),) upper bounds that a passing draw stays within: a draw whose
+        lower bound on one of them is already past it (``rollout``) has failed this criterion, and
+        may stop. inf where a column is not checked; NaN where the baseline failed (never stops)."""
+        out = np.full(len(metrics.DECIDABLE), np.inf)
+        for field, col in RELATIVE.items():
+            if getattr(self, field) is not None:
+                out[metrics.DECIDABLE.index(col)] = float(np.asarray(base[col], float).reshape(-1)[0]) + getattr(
+                    self, field)
+        for field, col in ABSOLUTE.items():
+            if getattr(self, field) is not None:
+                out[metrics.DECIDABLE.index(col)] = getattr(self, field)
+        return out
+
     def as_dict(self):
         return asdict(self)
 
@@ -119,20 +133,39 @@ def baseline(sim, cell, seed, kappa_o=1.0, reading="scalar", chunk=1024, devices
 
 
 def run_packed(sim, cell, seed, entries, chunk=1024, devices=None) -> list[dict]:
-    """One runner call for several (draws, kappa) batches, concatenated and padded to a whole
-    number of ``chunk`` draws, so that every call of a cell has one compiled shape (a new batch
-    shape costs a compilation); returns the results of each batch."""
-    sizes = [len(d) for d, _ in entries]
-    idx = np.concatenate([np.asarray(d) for d, _ in entries])
-    kap = np.concatenate([np.asarray(k, float) for _, k in entries])
+    """One runner call for several (draws, kappa[, bounds]) batches, concatenated and padded to a
+    whole number of ``chunk`` draws, so that every call of a cell has one compiled shape (a new
+    batch shape costs a compilation); returns the results of each batch. ``bounds`` (m, C) or
+    None (inf): the runner's early-stopping bounds (only where failed rows are not reported)."""
+    C = len(metrics.DECIDABLE)
+    sizes = [len(e[0]) for e in entries]
+    idx = np.concatenate([np.asarray(e[0]) for e in entries])
+    kap = np.concatenate([np.asarray(e[1], float) for e in entries])
+    bnd = np.concatenate([np.full((len(e[0]), C), np.inf) if len(e) < 3 or e[2] is None else
+                          np.broadcast_to(np.asarray(e[2], float), (len(e[0]), C)) for e in entries])
     n = len(idx)
     pad = max(chunk, -(-n // chunk) * chunk) - n
     if pad:
         idx = np.concatenate([idx, np.repeat(idx[-1:], pad)])
         kap = np.concatenate([kap, np.repeat(kap[-1:], pad, axis=0)])
-    res = runner.run_draws(sim, cell, seed, idx, kappa=kap, chunk=chunk, devices=devices)
+        bnd = np.concatenate([bnd, np.repeat(bnd[-1:], pad, axis=0)])
+    res = runner.run_draws(sim, cell, seed, idx, kappa=kap, chunk=chunk, devices=devices, bounds=bnd)
     bounds = np.cumsum([0] + sizes)
     return [{k: np.asarray(v)[a:b] for k, v in res.items()} for a, b in zip(bounds[:-1], bounds[1:])]
+
+
+def _expand(res: dict | None, sel, n: int, like: dict | None = None) -> dict:
+    """Rows ``res`` of the draws ``sel`` placed among n rows; the others empty (NaN, status -1)."""
+    src = like if res is None else res
+    out = {}
+    for k, v in src.items():
+        v = np.asarray(v)
+        fill = -1 if v.dtype.kind in "iu" else False if v.dtype.kind == "b" else np.nan
+        full = np.full((n,) + v.shape[1:], fill, dtype=v.dtype if v.dtype.kind in "iubf" else object)
+        if res is not None:
+            full[sel] = v
+        out[k] = full
+    return out
 
 
 class _Search:
@@ -168,7 +201,7 @@ class _Search:
 
 def search(sim, cell, seed, draws, criterion: PassCriterion, base: dict | None = None, kappa_o=1.0, kappa_hi=100.0,
            iterations=8, scan_points=5, reading="scalar", extra: dict | None = None, chunk=1024, devices=None,
-           passes=None) -> dict:
+           passes=None, early_stop=True) -> dict:
     """kappa*_n per draw (the smallest kappa >= kappa_o that passes) and the UIF, with metrics at kappa*.
 
     Bracket first: every draw is run on ``scan_points`` geometric points from kappa_o to kappa_hi
@@ -186,7 +219,9 @@ def search(sim, cell, seed, draws, criterion: PassCriterion, base: dict | None =
     max(k_base). ``extra = {name: (criterion, m)}`` repeats the (scalar) search with another
     criterion on the first m draws, reusing the scan: columns kappa_star_<name>, unreachable_<name>.
     ``base`` is the baseline (``baseline``); ``passes(kappa, draws, criterion)`` may replace the
-    rollout (tests with a known threshold; kappa is (n,) or (n, 2))."""
+    rollout (tests with a known threshold; kappa is (n,) or (n, 2)). ``early_stop``: a probe's draw
+    stops once it has failed the criterion (``rollout``), and a draw is not flown at the scan points
+    after its first passing one; False: every draw flies every probe whole (the same results)."""
     if not (0 < kappa_o < kappa_hi and math.isfinite(kappa_hi)):
         raise ValueError(f"bisect: need 0 < kappa_o < kappa_hi, got kappa_o={kappa_o}, kappa_hi={kappa_hi}")
     for name, v, least in (("iterations", iterations, 1), ("scan_points", scan_points, 2)):
@@ -202,11 +237,21 @@ def search(sim, cell, seed, draws, criterion: PassCriterion, base: dict | None =
     resolution = (grid[1] / grid[0]) ** (1.0 / 2 ** int(iterations))
 
     def evaluate(jobs):
-        """jobs: [(idx, kappa, criterion)] -> [(passed, results or None)], one runner call for all."""
+        """jobs: [(idx, kappa, criterion, bounds)] -> [(passed, results or None)], one runner call
+        for all; ``bounds`` (len(idx), C) or (C,) let a draw stop once it has failed (None: inf)."""
         if passes is not None:
-            return [(np.asarray(passes(k, draws[i], c), bool), None) for i, k, c in jobs]
-        results = run_packed(sim, cell, seed, [(draws[i], k) for i, k, _ in jobs], chunk, devices)
-        return [(c.passes(r, base), r) for (_, _, c), r in zip(jobs, results)]
+            return [(np.asarray(passes(k, draws[i], c), bool), None) for i, k, c, _ in jobs]
+        results = run_packed(sim, cell, seed, [(draws[i], k, b) for i, k, _, b in jobs], chunk, devices)
+        return [(c.passes(r, base), r) for (_, _, c, _), r in zip(jobs, results)]
+
+    # Early stopping (rollout): a probe's failed rows are only read for their pass flags, except
+    # at the scan's last point, whose rows are kept for the draws that pass nowhere (unreachable):
+    # that point flies the whole flight. The scan's flags are also read with the extra criteria
+    # on their first m draws: those draws stop only when the loosest of them has failed.
+    stop = early_stop and passes is None
+    scan_bounds = np.tile(criterion.bounds(base), (n, 1)) if stop else None
+    for crit, m in ((extra or {}).values() if stop else []):
+        scan_bounds[:m] = np.maximum(scan_bounds[:m], crit.bounds(base))  # NaN (failed baseline): never stops
 
     everyone = np.arange(n)
     k_base = K_BASE if cell is None else np.asarray(cell.gains.k, float).reshape(-1)
@@ -219,16 +264,43 @@ def search(sim, cell, seed, draws, criterion: PassCriterion, base: dict | None =
                  "r": lambda s: np.stack([np.full_like(s, kappa_o), s], axis=-1),
                  "scalar": lambda s: np.stack([s, s], axis=-1)}
     scans = {name: [] for name in lifts}
-    for g in grid:  # the bracket scan: every direction at this point in one call
-        for name, r in zip(lifts, evaluate([(everyone, lift(np.full(n, g)), criterion) for lift in lifts.values()])):
-            scans[name].append(r)
+    # Only a draw's first passing point of the scan is read (its bracket, and its rows at kappa*).
+    # Once a draw has passed under every criterion that reads its flags (the criterion; on the
+    # scalar direction's first m draws also the extra ones), it is not flown at the later points:
+    # its rows there are left empty (status -1, which never passes).
+    readers = {name: [(criterion, n)] + (list((extra or {}).values()) if name == "scalar" else []) for name in lifts}
+    passed_once = {name: np.zeros((len(readers[name]), n), bool) for name in lifts}
+    for i, g in enumerate(grid):  # the bracket scan: every direction at this point in one call
+        b = scan_bounds if i < len(grid) - 1 else None
+        need = {name: np.nonzero(~passed_once[name].all(axis=0))[0] if stop else everyone
+                for name in lifts}
+        todo = [name for name in lifts if len(need[name])]
+        got = dict(zip(todo, evaluate([(need[name], lifts[name](np.full(len(need[name]), g)), criterion,
+                                        None if b is None else b[need[name]]) for name in todo]) if todo else []))
+        for name in lifts:
+            sel = need[name]
+            if len(sel) == n:
+                scans[name].append(got[name])
+                p, r = got[name]
+            else:  # some draws settled: their rows stay empty
+                p = np.zeros(n, bool)
+                r = None
+                if name in got:
+                    p[sel] = got[name][0]
+                    r = _expand(got[name][1], sel, n) if got[name][1] is not None else None
+                elif passes is None:
+                    r = _expand(None, sel, n, like=scans[name][0][1])
+                scans[name].append((p, r))
+            for j, (crit, m) in enumerate(readers[name]):
+                ok = p if j == 0 or r is None else crit.passes(r, base)
+                passed_once[name][j] |= ok | (np.arange(n) >= m)
     searches = {name: _Search(everyone, criterion, lifts[name], scans[name], grid, keep=True) for name in lifts}
     for name, (crit, m) in (extra or {}).items():
         sub = np.arange(int(min(m, n)))
         if passes is None:
             sc = [(crit.passes({k: v[sub] for k, v in r.items()}, base), None) for _, r in scans["scalar"]]
         else:
-            sc = [evaluate([(sub, lifts["scalar"](np.full(len(sub), g)), crit)])[0] for g in grid]
+            sc = [evaluate([(sub, lifts["scalar"](np.full(len(sub), g)), crit, None)])[0] for g in grid]
         searches[name] = _Search(sub, crit, lifts["scalar"], sc, grid, keep=False)
     for _ in range(int(iterations)):
         todo = [(name, np.nonzero(sr.active)[0]) for name, sr in searches.items() if sr.active.any()]
@@ -236,7 +308,8 @@ def search(sim, cell, seed, draws, criterion: PassCriterion, base: dict | None =
             break
         jobs = [(searches[name].idx[sel], searches[name].lift(np.exp(0.5 * (searches[name].lo[sel] +
                                                                              searches[name].hi[sel]))),
-                 searches[name].crit) for name, sel in todo]
+                 searches[name].crit, searches[name].crit.bounds(base) if stop else None)
+                for name, sel in todo]
         for (name, sel), (p, res) in zip(todo, evaluate(jobs)):
             searches[name].update(sel, p, res)
     found = {name: (searches[name].kappa_star, ~searches[name].any_pass, searches[name].at_lo,
@@ -300,7 +373,7 @@ def nominal(base: dict, n: int, search_opts: dict, extra: dict | None = None) ->
 
 def certify(sim, cell, seed, draws, criterion: PassCriterion, base: dict | None, kappa_star, at_lower_bound,
             kappa_o=1.0, reading="scalar", holdout=True, holdout_draws=None, chunk=1024, devices=None,
-            passes=None) -> dict:
+            passes=None, early_stop=True) -> dict:
     """The certificate gain and its held-out check, per draw.
 
     kappa_cert = max kappa* over the draws (NaN if any is unreachable): the scenario solution
@@ -319,15 +392,18 @@ def certify(sim, cell, seed, draws, criterion: PassCriterion, base: dict | None,
     if not math.isfinite(k_cert):
         return out
 
+    # Early stopping only in the certificate's batch: only its pass flags are read; the held-out
+    # batch reports its status, which a draw stopped on the criterion would not have finished.
     jobs = ([("cert", draws)] if k_cert != kappa_o else []) + ([("hold", hold)] if holdout else [])
+    bounds = {"cert": criterion.bounds(base) if early_stop and passes is None else None, "hold": None}
     if not jobs:
         got = []
     elif passes is not None:
         got = [(np.asarray(passes(kappa_array(np.full(len(d), k_cert), reading), d, criterion), bool),
                 np.zeros(len(d), np.int32)) for _, d in jobs]
     else:  # both batches in one call (one compiled shape)
-        results = run_packed(sim, cell, seed, [(d, kappa_array(np.full(len(d), k_cert), reading)) for _, d in jobs],
-                             chunk, devices)
+        results = run_packed(sim, cell, seed, [(d, kappa_array(np.full(len(d), k_cert), reading), bounds[name])
+                                               for name, d in jobs], chunk, devices)
         got = [(criterion.passes(r, base), np.asarray(r["status"], np.int32)) for r in results]
     got = dict(zip([name for name, _ in jobs], got))
     out["cert_pass"] = (got["cert"][0] if "cert" in got else np.asarray(at_lower_bound, bool)).astype(float)

@@ -23,6 +23,11 @@ WHOLE_FLIGHT = ("rms_pos", "max_pos", "rms_att_deg", "max_att_deg", "settling_ti
 """Metrics that describe the whole flight: NaN for a draw that did not finish it."""
 
 
+DECIDABLE = ("settling_time", "rms_pos", "max_pos", "rms_att_deg", "max_att_deg", "chatter_omega", "chatter_beta",
+             "sat_omega_frac", "sat_angle_frac")
+"""Columns whose final value an unfinished flight already bounds from below (``lower_bounds``):
+every one only grows with time, so a draw past an upper bound on one of them has decided it."""
+
 BLOCK = 256  # control steps per block of the blocked sums
 SUMS = ("pos_sq", "att_sq", "power", "pos_sq_all", "att_sq_all")  # then tv (nu,)
 
@@ -128,3 +133,13 @@ def finish(acc: Acc, p_plant, duration, window, status, fail_time, nu_omega=4):
         range_limited_frac=acc.lim_range / n_all, rate_limited_frac=acc.lim_rate / n_all,
     )
     return out
+
+
+def lower_bounds(acc: Acc, p_plant, duration, window, n_eval, n_plant, nu_omega=4) -> jnp.ndarray:
+    """(len(DECIDABLE),) lower bounds, mid-flight, on the final values of the DECIDABLE columns of
+    a draw that stays ok: ``finish`` on the sums so far, divided by the final counts ``n_eval``
+    (control steps in the window) and ``n_plant`` (plant steps). The sums and maxima only grow
+    (non-negative terms: float rounding is monotone), as does the last time out of the band."""
+    done = acc._replace(n_eval=jnp.asarray(n_eval, acc.n_eval.dtype), n_plant=jnp.asarray(n_plant, acc.n_plant.dtype))
+    out = finish(done, p_plant, duration, window, jnp.int32(OK), jnp.asarray(jnp.inf, acc.n_eval.dtype), nu_omega)
+    return jnp.stack([out[k] for k in DECIDABLE])

@@ -6,6 +6,14 @@ of [delay line -> the actuators' exact solution at the RK4 stage times (values a
 torques and disturbances at each stage]. A draw that diverges, reaches theta = +-90 deg or
 goes non-finite is frozen and flagged; the others in its batch are unaffected. Nothing in the
 step branches on Python values, calls autodiff or LAPACK.
+
+The time loop runs in blocks of ``BLOCK_STEPS`` control steps (a ``lax.while_loop`` over blocks,
+each a ``lax.scan``): a draw stops at the end of a block once its outcome is decided, i.e. it has
+failed (status not ok: its carry is frozen from then on anyway, so nothing changes), or a lower
+bound on one of its ``metrics.DECIDABLE`` columns already exceeds the caller's upper bound
+(``bounds``: the pass criterion of a bisection probe; those draws fail the criterion, and their
+other columns are left unfinished). Under ``vmap`` the loop runs while any draw of the device's
+share is undecided, so a chunk stops when all its draws have.
 """
 from __future__ import annotations
 
@@ -35,6 +43,7 @@ class Sim(NamedTuple):
     record: bool = False  # also return the time series
     initial: str = "reference"  # 'reference': start on x_d(0), x_d'(0); 'rest': at x_d(0) with zero velocity
     allocation: str = "min_norm"  # 'min_norm' | 'bounded' | 'bounded_rate' (control.ALLOCATIONS): a mode, static
+    early_stop: bool = True  # stop decided draws (module docstring); False: every draw flies the whole flight
 
     @property
     def dt_c(self):
@@ -71,6 +80,8 @@ class CellInputs(NamedTuple):
 
 
 INITIAL_STATES = ("reference", "rest")
+BLOCK_STEPS = 250  # control steps per block of the time loop: a decided draw stops at most this late
+DECIDE_MARGIN = 1e-5  # relative: a lower bound must exceed its upper bound by this much (round-off of the two paths)
 
 
 def make_sim(config, controller, duration, dt=1e-3, control_dt=None, eval_start=0.0, disturbance_rate_hz=100.0,
@@ -144,9 +155,11 @@ class Carry(NamedTuple):
     fail_time: jnp.ndarray
 
 
-def rollout(sim: Sim, cell: CellInputs, kappa, key, quantiles=None):
+def rollout(sim: Sim, cell: CellInputs, kappa, key, quantiles=None, bounds=None):
     """One draw: (metrics dict, sampled values dict[, time series]). ``kappa`` (scalar or
-    [kappa_t, kappa_r]) scales the SMC's k; ``quantiles`` (K,) fixes magnitudes (NaN: random)."""
+    [kappa_t, kappa_r]) scales the SMC's k; ``quantiles`` (K,) fixes magnitudes (NaN: random);
+    ``bounds`` (len(metrics.DECIDABLE),) upper bounds past which the draw may stop (module
+    docstring; None or inf: it stops only when it has failed)."""
     cfg, nu, f = sim.cfg, sim.cfg.nv, cell.nominal.m.dtype
     dt, dt_c = jnp.asarray(sim.dt, f), jnp.asarray(sim.dt_c, f)
     draw, sampled = perturbations.sample(cell.pert, cell.nominal, cell.limits, key, nu, sim.dt, sim.n_dist,
@@ -230,8 +243,35 @@ def rollout(sim: Sim, cell: CellInputs, kappa, key, quantiles=None):
         series = (t, c.x, ref[0], u_cmd, u_app[-1]) if sim.record else None
         return nxt, series
 
-    final, series = jax.lax.scan(control_step, carry, jnp.arange(sim.n_steps))
     window = (sim.n_steps - sim.eval_start) * sim.dt_c
+    block = min(BLOCK_STEPS, sim.n_steps)
+    n_blocks = -(-sim.n_steps // block)
+    if sim.n_steps % block:  # the last block runs past the flight: steps beyond it change nothing
+        def step(c, k):
+            nxt, series = control_step(c, k)
+            return jax.tree.map(lambda a, b: jnp.where(k < sim.n_steps, a, b), nxt, c), series
+    else:
+        step = control_step
+
+    def run_block(c, b):
+        return jax.lax.scan(step, c, b * block + jnp.arange(block))
+
+    if sim.record or not sim.early_stop:
+        final, series = jax.lax.scan(run_block, carry, jnp.arange(n_blocks))
+        if sim.record:
+            series = jax.tree.map(lambda a: a.reshape((-1,) + a.shape[2:])[:sim.n_steps], series)
+    else:
+        bounds = jnp.full(len(metrics.DECIDABLE), jnp.inf, f) if bounds is None else jnp.asarray(bounds, f)
+        limit = bounds + DECIDE_MARGIN * jnp.abs(bounds)
+
+        def undecided(state):
+            b, c = state
+            low = metrics.lower_bounds(c.acc, cell.nominal, sim.duration, window, sim.n_steps - sim.eval_start,
+                                       sim.n_steps * sim.n_sub)
+            return (b < n_blocks) & (c.status == metrics.OK) & ~jnp.any(low > limit)
+
+        _, final = jax.lax.while_loop(undecided, lambda s: (s[0] + 1, run_block(s[1], s[0])[0]),
+                                      (jnp.int32(0), carry))
     out = metrics.finish(final.acc, cell.nominal, sim.duration, window, final.status, final.fail_time)
     kap = jnp.asarray(kappa, f)
     out.update(status=final.status, **({"kappa": kap} if kap.ndim == 0 else {"kappa_t": kap[0], "kappa_r": kap[1]}))

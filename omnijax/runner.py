@@ -14,6 +14,7 @@ import numpy as np
 from jax.sharding import Mesh, PartitionSpec as P
 
 from . import compiled, control, perturbations, trajectories
+from .metrics import DECIDABLE
 from .params import Params, default_params, validate
 from .rollout import CellInputs, Sim, default_criteria, default_limits, rollout
 
@@ -42,15 +43,16 @@ def make_cell(sim: Sim, maneuver="m3", params: dict | Params | None = None, gain
 
 @compiled.cached
 def _chunk_fn(sim: Sim, devices: tuple) -> Callable:
-    """jit(shard_map(vmap(rollout))) for one static Sim over ``devices``."""
+    """jit(shard_map(vmap(rollout))) for one static Sim over ``devices``: (cell, kappas (n,) or
+    (n, 2), draw indices (n,), seed, quantiles (n, K), bounds (n, len(DECIDABLE)))."""
 
-    def per_device(cell, kappas, idx, seed, quantiles):
+    def per_device(cell, kappas, idx, seed, quantiles, bounds):
         TRACES["count"] += 1
         keys = jax.vmap(lambda i: perturbations.draw_key(seed, i))(idx)
-        return jax.vmap(lambda k, key, q: rollout(sim, cell, k, key, q))(kappas, keys, quantiles)
+        return jax.vmap(lambda k, key, q, b: rollout(sim, cell, k, key, q, b))(kappas, keys, quantiles, bounds)
 
     mesh = Mesh(np.array(devices), ("d",))
-    fn = jax.shard_map(per_device, mesh=mesh, in_specs=(P(), P("d"), P("d"), P(), P("d")), out_specs=P("d"),
+    fn = jax.shard_map(per_device, mesh=mesh, in_specs=(P(), P("d"), P("d"), P(), P("d"), P("d")), out_specs=P("d"),
                        check_vma=False)
     return jax.jit(fn)
 
@@ -61,12 +63,15 @@ def local_devices(n: int | None = None) -> tuple:
 
 
 def run_draws(sim: Sim, cell: CellInputs, seed: int, draws, kappa=1.0, chunk: int = 1024, devices=None,
-              on_chunk: Callable | None = None, quantiles=None) -> dict:
+              on_chunk: Callable | None = None, quantiles=None, bounds=None) -> dict:
     """Run draws (global indices) of one cell; returns {column: np.ndarray} with one entry per draw.
 
     ``kappa`` is a scalar, one value per draw (n,), or [kappa_t, kappa_r] per draw (n, 2);
     ``quantiles`` (n, K) fixes each kind's magnitude at that quantile (NaN: random; K =
-    len(perturbations.NAMES)); ``chunk`` is rounded up to a multiple of the device count;
+    len(perturbations.NAMES)); ``bounds`` (C,) or (n, C), C = len(DECIDABLE), are upper
+    bounds on those columns past which a draw stops early (its other columns then unfinished: for
+    pass/fail probes; None: inf, a draw stops only when it has failed, which changes nothing);
+    ``chunk`` is rounded up to a multiple of the device count;
     ``on_chunk(done, total)`` is called after each chunk (progress)."""
     devices = local_devices() if devices is None else tuple(devices)
     draws = np.asarray(draws, dtype=np.int64)
@@ -77,6 +82,8 @@ def run_draws(sim: Sim, cell: CellInputs, seed: int, draws, kappa=1.0, chunk: in
     kappas = np.broadcast_to(kappa, (n, 2) if kappa.ndim == 2 else (n,))
     K = len(perturbations.NAMES)
     quantiles = np.full((n, K), np.nan) if quantiles is None else np.broadcast_to(np.asarray(quantiles, float), (n, K))
+    C = len(DECIDABLE)
+    bounds = np.full((n, C), np.inf) if bounds is None else np.broadcast_to(np.asarray(bounds, float), (n, C))
     nd = len(devices)
     size = -(-min(chunk, n) // nd) * nd
     fn = _chunk_fn(sim, devices)
@@ -86,12 +93,15 @@ def run_draws(sim: Sim, cell: CellInputs, seed: int, draws, kappa=1.0, chunk: in
         idx = draws[start:start + size]
         kap = kappas[start:start + size]
         qs = quantiles[start:start + size]
+        bs = bounds[start:start + size]
         pad = size - len(idx)
         if pad:
             idx = np.concatenate([idx, np.repeat(idx[-1:], pad)])
             kap = np.concatenate([kap, np.repeat(kap[-1:], pad, axis=0)])
             qs = np.concatenate([qs, np.repeat(qs[-1:], pad, axis=0)])
-        out = fn(cell, jnp.asarray(kap, f), jnp.asarray(idx, jnp.uint32), jnp.uint32(seed), jnp.asarray(qs, f))
+            bs = np.concatenate([bs, np.repeat(bs[-1:], pad, axis=0)])
+        out = fn(cell, jnp.asarray(kap, f), jnp.asarray(idx, jnp.uint32), jnp.uint32(seed), jnp.asarray(qs, f),
+                 jnp.asarray(bs, f))
         out = jax.tree.map(lambda a: np.asarray(a)[: size - pad], out)
         parts.append(out)
         if on_chunk is not None:

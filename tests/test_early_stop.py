@@ -1,0 +1,130 @@
+"""Issue 15, item 2: decided draws stop computing, and nothing reported changes.
+
+References, in float64:
+- the search with ``early_stop=False`` (every draw flies every probe whole) on the same compiled
+  program, bounds at inf: a draw then stops only once it has failed (its carry is frozen from
+  then on anyway). The draws still flying run the same arithmetic, so the rows of a bisection
+  must agree to round-off, including chaotic ones (a high-gain SMC that chatters amplifies a
+  last-bit difference to percents within seconds);
+- ``Sim.early_stop=False`` (every draw flies the whole flight: a scan over the blocks, another
+  compiled loop): non-chaotic draws agree to round-off (observed ~1e-14 relative), pass flags
+  exactly, and without bounds every column of every draw.
+"""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from omnijax import bisect, engine, metrics, rollout, runner
+
+# bldc_error draws differ (random signs and sizes); at kappa = 1 most diverge, at 30 some pass.
+CELL = dict(config="hedral", controller="smc", maneuver="m3", params={}, gains={}, seed=0,
+            perturbations=[{"kind": "bldc_error"}], labels=dict(config="hedral"), mode="bisect",
+            sim=dict(duration=8.0, dt=2e-3, control_dt=2e-3, eval_start=3.0, dtype="float64"),
+            bisect=dict(kappa_hi=100.0, scan_points=5, iterations=3, criterion_draws=2, holdout=True))
+N = 4
+RTOL, ATOL = 1e-10, 1e-12
+
+
+def full_search(monkeypatch):
+    """bisect.search and certify with early_stop=False: every draw flies every probe whole."""
+    for name in ("search", "certify"):
+        real = getattr(bisect, name)
+        monkeypatch.setattr(bisect, name, lambda *a, _real=real, **k: _real(*a, **{**k, "early_stop": False}))
+
+
+def assert_same(a: dict, b: dict, cols=None, where=None):
+    for k in cols or a:
+        x, y = np.asarray(a[k]), np.asarray(b[k])
+        if where is not None:
+            x, y = x[where], y[where]
+        if x.dtype.kind == "f":
+            np.testing.assert_allclose(x, y, rtol=RTOL, atol=ATOL, err_msg=k)
+        else:
+            np.testing.assert_array_equal(x, y, err_msg=k)
+
+
+def test_decided_draws_stop_and_pass_flags_do_not_change():
+    sim, inputs = engine.build(CELL)
+    assert sim.early_stop and sim.n_steps % min(rollout.BLOCK_STEPS, sim.n_steps) == 0
+    crit = bisect.PassCriterion()
+    base = bisect.baseline(sim, inputs, 0, 1.0, chunk=2)
+    bounds = crit.bounds(base)
+    assert bounds[metrics.DECIDABLE.index("rms_pos")] == pytest.approx(base["rms_pos"][0] + 0.01)
+    assert np.isinf(bounds[metrics.DECIDABLE.index("chatter_omega")])  # not checked by default
+    stopped = 0
+    for kappa in (1.0, 5.0, 30.0):
+        ref = runner.run_draws(sim._replace(early_stop=False), inputs, 0, np.arange(N), kappa=kappa, chunk=N)
+        # Without bounds a draw stops only once it has failed, and is frozen from then on anyway.
+        assert_same(runner.run_draws(sim, inputs, 0, np.arange(N), kappa=kappa, chunk=N), ref)
+        es = runner.run_draws(sim, inputs, 0, np.arange(N), kappa=kappa, chunk=N, bounds=bounds)
+        ok = crit.passes(ref, base)
+        np.testing.assert_array_equal(crit.passes(es, base), ok, err_msg=f"pass flags at kappa {kappa}")
+        assert_same(es, ref, where=ok)  # a passing draw is never stopped: every column is the full run's
+        stopped += int(np.sum(es["status"] != ref["status"]))  # stopped on the criterion before failing
+    assert stopped > 0, "no draw was stopped on the criterion: the test does not exercise early stopping"
+
+
+def test_bisect_rows_do_not_change_and_nothing_recompiles(monkeypatch):
+    draws = np.arange(N)
+    seen = []  # per runner call: the draws that may stop on the criterion
+    real = runner.run_draws
+    monkeypatch.setattr(runner, "run_draws", lambda *a, **k: seen.append(np.isfinite(k["bounds"]).any(axis=1)
+                                                                          if k.get("bounds") is not None else None)
+                        or real(*a, **k))
+    before = runner.TRACES["count"]
+    es = engine.run_chunk(CELL, draws, chunk=N)
+    calls = len(seen)
+    assert seen[0] is None and any(s is not None and s.any() for s in seen)  # baseline whole; probes may stop
+    cert_hold = seen[-1]  # the certificate's batch may stop, the held-out one (status reported) not
+    assert cert_hold[:N].all() and not cert_hold[N:2 * N].any()
+    traced = runner.TRACES["count"] - before
+    assert traced <= 2  # one per batch shape (the baseline's and the probes'), never per probe or bound
+    engine.run_chunk(CELL, draws, chunk=N)
+    assert runner.TRACES["count"] - before == traced  # a second search: no new trace
+    assert es["status"].dtype.kind == "i"
+    full_search(monkeypatch)
+    seen.clear()
+    ref = engine.run_chunk(CELL, draws, chunk=N)
+    assert all(s is None or not s.any() for s in seen) and len(seen) >= calls
+    assert runner.TRACES["count"] - before == traced
+    assert list(es.columns) == list(ref.columns)
+    assert (~es["unreachable"]).any() and (es["uif"] > 1).any()  # the search did find thresholds
+    for col in ref.columns:
+        a, b = es[col], ref[col]
+        if pd.api.types.is_float_dtype(b):
+            np.testing.assert_allclose(a.to_numpy(float), b.to_numpy(float), rtol=RTOL, atol=ATOL, err_msg=col)
+        else:
+            assert a.tolist() == b.tolist(), col
+
+
+TINY_UIF = """\
+name: tiny_uif
+draws: 2
+chunk: 2
+mode: bisect
+sim: {duration: 1.0, dt: 2.0e-3, control_dt: 2.0e-3, eval_start: 0.5}
+bisect: {scan_points: 2, iterations: 1, criterion_draws: 0, holdout: false}
+grid:
+  config: [hedral]
+  controller: [smc]
+  perturbations: [[bldc_error]]
+"""
+
+
+def test_uif_early_stop_benchmark_tiny(tmp_path):
+    """benchmarks/uif_early_stop.py end to end on a one-cell, two-draw, 1 s search."""
+    sweep = tmp_path / "uif.yaml"
+    sweep.write_text(TINY_UIF)
+    out = tmp_path / "uif.json"
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "uif_early_stop.py"
+    subprocess.run([sys.executable, str(script), "--sweep", str(sweep), "--draws", "2", "--cells", "1",
+                    "--json", str(out)], check=True, cwd=tmp_path, timeout=900, capture_output=True)
+    rec = json.loads(out.read_text())
+    assert rec["cells"] == ["c0000"] and rec["draws"] == 2 and rec["before"] == "early_stop=False"
+    assert rec["kappa_star_rows_differ"] == 0 and rec["factor_warm"] > 0
+    assert sorted(r["side"] for r in rec["runs"]) == ["after", "before"]
