@@ -38,7 +38,7 @@ from __future__ import annotations
 
 import os
 
-os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=%d" % (os.cpu_count() or 1))
+os.environ.setdefault("XLA_FLAGS", f"--xla_force_host_platform_device_count={os.cpu_count() or 1}")
 
 import argparse  # noqa: E402
 import json  # noqa: E402
@@ -55,8 +55,12 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from omnijax import metrics, perturbations, runner  # noqa: E402
-from omnijax import rollout as R  # noqa: E402
+from omnijax import (  # noqa: E402
+    metrics,
+    perturbations,
+    rollout as R,
+    runner,
+)
 
 # configs.rank() builds float64 params without x64 enabled: harmless here (rank check only).
 warnings.filterwarnings("ignore", message="Explicitly requested dtype float64")
@@ -293,9 +297,10 @@ def targets(core_json, crazyflow_json=None, reference_json=None) -> list:
                          f"{r['transcendentals_per_draw_step']:.0f} transcendentals, "
                          f"{r['bytes_per_draw_step']:.0f} bytes (XLA cost analysis)")
         if "peak_fraction_matmul" in r:
-            lines.append(f"fraction of peak @4096 {r['uncertainties']}: {r['peak_fraction_matmul']:.3%} of the measured matmul "
-                         f"peak ({r['matmul_peak_flops']:.3g} FLOP/s), {r.get('peak_fraction_theoretical', 0):.3%} "
-                         f"of the theoretical ({r.get('theoretical_peak_flops', 0):.3g})")
+            lines.append(f"fraction of peak @4096 {r['uncertainties']}: {r['peak_fraction_matmul']:.3%} of the "
+                         f"measured matmul peak ({r['matmul_peak_flops']:.3g} FLOP/s), "
+                         f"{r.get('peak_fraction_theoretical', 0):.3%} of the theoretical "
+                         f"({r.get('theoretical_peak_flops', 0):.3g})")
     return lines
 
 

@@ -56,7 +56,7 @@ class PassCriterion:
     max_sat_angle_frac: float | None = None  # absolute
 
     @classmethod
-    def from_dict(cls, d: dict | None) -> "PassCriterion":
+    def from_dict(cls, d: dict | None) -> PassCriterion:
         d = dict(d or {})
         allowed = [f.name for f in fields(cls)]
         for k in d:
@@ -72,7 +72,7 @@ class PassCriterion:
                 raise ValueError(f"pass.{k}: expected a non-negative number or null, got {v!r}")
         return cls(**{k: None if v is None else float(v) for k, v in d.items()})
 
-    def scaled(self, factor: float) -> "PassCriterion":
+    def scaled(self, factor: float) -> PassCriterion:
         """The same criterion with every relative tolerance times ``factor`` (criterion sensitivity)."""
         return replace(self, **{k: None if getattr(self, k) is None else getattr(self, k) * factor
                                 for k in RELATIVE})

@@ -102,7 +102,7 @@ def run_draws(sim: Sim, cell: CellInputs, seed: int, draws, kappa=1.0, chunk: in
             bs = np.concatenate([bs, np.repeat(bs[-1:], pad, axis=0)])
         out = fn(cell, jnp.asarray(kap, f), jnp.asarray(idx, jnp.uint32), jnp.uint32(seed), jnp.asarray(qs, f),
                  jnp.asarray(bs, f))
-        out = jax.tree.map(lambda a: np.asarray(a)[: size - pad], out)
+        out = jax.tree.map(lambda a, n=size - pad: np.asarray(a)[:n], out)
         parts.append(out)
         if on_chunk is not None:
             on_chunk(min(start + size, n), n)
