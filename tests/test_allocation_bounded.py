@@ -243,3 +243,18 @@ def test_allocation_benchmark_smoke():
     rows = {r["method"]: r for r in res["allocation"]}
     assert rows["newton_3"]["solved_frac"] == 1.0 and rows["newton_3"]["inside_frac"] == 1.0
     assert rows["min_norm"]["solved_frac"] <= 1.0 and res["rollout"] == []
+
+
+@pytest.mark.parametrize("config, holds", [("hedral", True), ("tilt", False)])
+def test_closed_loop_agrees_with_the_feasibility_map(config, holds):
+    """The edge hover (10, 85, 30) deg with the bounded allocation: Hedral, feasible on the map,
+    holds it (min-norm only with its angles clamped and ~9.6 deg RMS error); Tilt, infeasible on
+    the map, cannot hold it with any allocation inside its bounds."""
+    from omnijax import feasibility
+
+    assert bool(feasibility.hover_map(config, [10.0], [85.0])["feasible"][0, 0]) == holds
+    m = _fly(config, EDGE, "bounded", 3.0).metrics
+    if holds:
+        assert m["status"] == 0 and m["rms_att_deg"] < 0.5 and m["sat_angle_frac"] == 0.0, m
+    else:
+        assert m["status"] != 0, m
