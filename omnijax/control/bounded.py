@@ -3,7 +3,7 @@
 The paper's allocation (eq. psudo2) is v* = G_b^+ w, then u = inverse(v*) (eq. ucomp), clamped
 by the actuators. It treats omega^2 and the sines and cosines of the servo angles as free, so
 near the edge of a servo range the clamp changes the wrench (Tilt-Hedral at (10, 85, 30) deg:
-gamma_1 = 166.5 deg, clamped to 90 deg, diverges). Here the bounds are mapped into v:
+gamma_1 = 166.5 deg, clamped to 90 deg, diverges). Here the bounds are mapped into v,
 
     C_n = { v_n : omega_lo <= |v_n|^(1/2) <= omega_hi,  servo angles of v_n within [lo, hi] }
 
@@ -11,11 +11,8 @@ per rotor n (v_n = omega_n^2 R_n^T e_z: (a_n, c_n) for 8 inputs, (a_n, b_n, c_n)
 
     v = argmin ||v||^2  subject to  G_b v = w,  v in C = C_1 x ... x C_4            (1)
 
-is found by Dykstra's alternating projections between the affine set A = {G_b v = w} and C,
-started at 0:
-    y_k = P_A(x_k) = (I - G_b^+ G_b) x_k + G_b^+ w;   x_{k+1} = P_C(y_k + q_k);   q_{k+1} = y_k + q_k - x_{k+1}.
-(A is affine, so its Dykstra increment drops out.) P_A is one (nv, nv) matvec with constants
-computed once per draw; P_C is per rotor and in closed form:
+is the allocation. C_n is a closed convex set for ranges of at most +-90 deg and omega_lo = 0 (the
+defaults). Its projection P_C is per rotor and in closed form:
 - 8 inputs: beta = atan2(a, c) in [lo, hi] is a wedge of the (a, c) plane: a point outside goes
   to the foot of the perpendicular on the nearer edge ray (the origin if behind both); then the
   radius omega^2 is clipped. Cone-then-ball is the exact projection onto their intersection.
@@ -23,26 +20,36 @@ computed once per draw; P_C is per rotor and in closed form:
   beta = atan2(a, |(b, c)|) in [lo, hi] is a wedge in the meridian half-plane (|(b, c)|, a);
   then the radius. With beta's range +-90 deg (the default) the beta condition is void and the
   composition is exact; with a narrower beta range it is a composition of exact projections.
-For convex C_n (ranges of at most +-90 deg, omega_lo = 0) Dykstra converges to the solution of
-(1) when it exists. When (1) has no solution (the wrench is not reachable inside the bounds),
-the iterates converge to the point of C nearest A: the v in C that minimises
-||G_b^+ (G_b v - w)||^2 = (G_b v - w)^T (G_b G_b^T)^{-1} (G_b v - w), a weighted least-squares
-wrench error with weights (G_b G_b^T)^{-1}. In SI units a unit of moment costs far more v than
-a unit of force (moment arms l = 0.3 m and k_m / k_f = 0.067 m against 1 for a force), so
-those weights put the moments (attitude) before the forces (position): roughly 10x per N m
-for roll and pitch and 200x for yaw against 1 per N. That is the stated priority.
+
+Method (``solve_newton``, chosen by measurement, benchmarks/README.md): (1) is solved through the
+dual of its penalised, row-weighted form
+
+    min_v 1/2 ||v||^2 + 1/(2 eps) ||S (G_b v - w)||^2,  v in C                      (2)
+
+whose optimality conditions are v = P_C(G~^T mu), G~ P_C(G~^T mu) + eps mu = S w, with G~ = S G_b
+and mu in R^6. That equation in mu is piecewise linear and strongly monotone; semismooth Newton
+with the Jacobian G~ D G~^T + eps I (D: the Jacobian of P_C, I, e e^T or 0 per rotor block)
+solves it in 2-3 steps, each a 6x6 unrolled Cholesky. Where (1) has a solution, (2)'s differs
+from it by O(eps) (wrench residual ~1e-6 N in float32, eps = 1e-8 relative); where it has none,
+(2) minimises the weighted wrench error ||S (G_b v - w)|| over C, ties going to the least |v|.
+S = diag(1, 1, 1, 10, 10, 10) (N and N m): a 1 N m moment error costs as much as a 10 N force
+error, i.e. **attitude before position** (the moment of a 1 kg, J ~ 1e-2 kg m^2 airframe is worth
+100 times the force in acceleration). Dykstra's alternating projections between {G_b v = w} and
+C (``solve``) converge to the same point and are kept as the independent reference of the tests;
+they need ~1000 iterations near the edge of a servo range.
 
 Rate limits (allocation 'bounded_rate'): the bounds become [lo, hi] intersected with
-u_prev +- rate dt_c (rate of the actuator model, per control period), so the command never
+u_prev +- rate dt_c (the actuator model's rates, per control period), so the command never
 asks a servo or a rotor for more than it can do in one period. The annulus omega in
-[omega_lo, omega_hi] with omega_lo > 0 is not convex; the same projections are used (a
-heuristic there, measured in benchmarks/README.md).
+[omega_lo, omega_hi] with omega_lo > 0 is not convex; the same projections are used there (a
+heuristic; the output is clipped into the box in any case, so the bound always holds).
 
-The output: where v* already lies in C, v* itself (so the bounded allocation equals min-norm
-bit for bit whenever no bound is active); else x_N of Dykstra; then u = inverse(v), clipped to
-the bounds against rounding. Servo angles take the shortest path: atan2 returns (-pi, pi], and
-an angle is moved to the 2 pi-equivalent nearest the previous command where the range allows,
-so a command that crosses +-180 deg is never swept the long way round.
+The output: where u* = inverse(v*) already lies inside the bounds, u* itself (the bounded
+allocation equals min-norm whenever no bound is active, to the rounding of two compiled
+programs); else inverse of (2)'s v; then clipped to the bounds against rounding. Servo angles
+take the shortest path: atan2 returns (-pi, pi], and an angle is moved by whole turns to the
+value nearest the previous command where the range allows, so a command that crosses +-180 deg
+is never swept the long way round.
 
 Pure jnp, a fixed number of iterations, no LAPACK and no autodiff in the hot path.
 """
