@@ -4,7 +4,7 @@ extras named on the command line) to exactly that version: `name>=X` -> `name==X
     python3 .ci/min_versions.py test mujoco > /tmp/min.txt
     pip install -c /tmp/min.txt -e '.[test]'
 
-jaxlib follows jax. Used by .ci/run to check that the stated minimums really work."""
+jaxlib follows jax. The README's minimum-versions job uses it to check that the stated minimums work."""
 import re
 import sys
 import tomllib

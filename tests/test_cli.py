@@ -317,7 +317,7 @@ def test_readme_commands_are_what_ci_runs():
     venv = "python3 -m venv .venv && . .venv/bin/activate && "
     assert len(commands) == 2 and all(c.startswith(venv) for c in commands)
     assert "pip install -e . && omnijax sweep sweeps/quick.yaml" in commands[0]
-    assert "pip install -e '.[test]' && python -m pytest -q" in commands[1]
+    assert "pip install -e '.[test]' && ruff check . && python -m pytest -q" in commands[1]
     ci = (ROOT / ".ci" / "run").read_text().splitlines()
     for c in commands:
         assert c in ci, f".ci/run does not run the README's command {c!r}"
