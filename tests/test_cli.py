@@ -31,7 +31,8 @@ def one_error_line(capsys, argv, code=1) -> str:
 
 SHIPPED = {"quick": "8 cells x 64 draws = 512 draws", "maneuvers": "4 cells x 1 draws = 4 draws",
            "paper_npcf": "12 cells x 1 draws = 12 draws", "paper_uif": "36 cells x 256 draws = 9216 draws",
-           "montecarlo": "2 cells x 4096 draws = 8192 draws", "sensitivity": "1 cells x 14336 draws = 14336 draws"}
+           "montecarlo": "2 cells x 4096 draws = 8192 draws", "sensitivity": "1 cells x 14336 draws = 14336 draws",
+           "gyroscopic_lags": "9 cells x 1 draws = 9 draws"}
 
 
 @pytest.mark.parametrize("name", sorted(SHIPPED))
