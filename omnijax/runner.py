@@ -18,8 +18,6 @@ from .metrics import DECIDABLE
 from .params import Params, default_params, validate
 from .rollout import CellInputs, Sim, default_criteria, default_limits, rollout
 
-TRACES = {"count": 0}  # incremented each time a chunk function is traced (tests: no recompilation)
-
 
 def make_cell(sim: Sim, maneuver="m3", params: dict | Params | None = None, gains: dict | None = None,
               perturbations_spec=None, omega_max=1500.0, angle_max_deg=90.0, criteria: dict | None = None,
@@ -47,7 +45,6 @@ def _chunk_fn(sim: Sim, devices: tuple) -> Callable:
     (n, 2), draw indices (n,), seed, quantiles (n, K), bounds (n, len(DECIDABLE)))."""
 
     def per_device(cell, kappas, idx, seed, quantiles, bounds):
-        TRACES["count"] += 1
         keys = jax.vmap(lambda i: perturbations.draw_key(seed, i))(idx)
         return jax.vmap(lambda k, key, q, b: rollout(sim, cell, k, key, q, b))(kappas, keys, quantiles, bounds)
 

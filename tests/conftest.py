@@ -14,6 +14,23 @@ import pytest  # noqa: E402
 jax.config.update("jax_enable_x64", True)
 
 
+@pytest.fixture
+def max_traces(monkeypatch):
+    """``max_traces(n)``: from here on the test fails if the runner traces its rollout more than n
+    times (chex.assert_max_traces around ``runner.rollout``; compiled chunk functions dropped first)."""
+    import chex
+
+    from omnijax import compiled, runner
+
+    def limit(n):
+        compiled.clear()
+        chex.clear_trace_counter()
+        monkeypatch.setattr(runner, "rollout", chex.assert_max_traces(runner.rollout, n=n))
+
+    yield limit
+    compiled.clear()  # no executable built around the counting wrapper outlives the test
+
+
 @pytest.fixture(autouse=True, scope="module")
 def _release_compiled_code():
     yield

@@ -69,29 +69,25 @@ def test_decided_draws_stop_and_pass_flags_do_not_change():
     assert stopped > 0, "no draw was stopped on the criterion: the test does not exercise early stopping"
 
 
-def test_bisect_rows_do_not_change_and_nothing_recompiles(monkeypatch):
+def test_bisect_rows_do_not_change_and_nothing_recompiles(monkeypatch, max_traces):
     draws = np.arange(N)
     seen = []  # per runner call: the draws that may stop on the criterion
     real = runner.run_draws
     monkeypatch.setattr(runner, "run_draws", lambda *a, **k: seen.append(np.isfinite(k["bounds"]).any(axis=1)
                                                                           if k.get("bounds") is not None else None)
                         or real(*a, **k))
-    before = runner.TRACES["count"]
+    max_traces(2)  # one per batch shape (the baseline's and the probes'), never per probe or bound
     es = engine.run_chunk(CELL, draws, chunk=N)
     calls = len(seen)
     assert seen[0] is None and any(s is not None and s.any() for s in seen)  # baseline whole; probes may stop
     cert_hold = seen[-1]  # the certificate's batch may stop, the held-out one (status reported) not
     assert cert_hold[:N].all() and not cert_hold[N:2 * N].any()
-    traced = runner.TRACES["count"] - before
-    assert traced <= 2  # one per batch shape (the baseline's and the probes'), never per probe or bound
-    engine.run_chunk(CELL, draws, chunk=N)
-    assert runner.TRACES["count"] - before == traced  # a second search: no new trace
+    engine.run_chunk(CELL, draws, chunk=N)  # a second search: no new trace
     assert es["status"].dtype.kind == "i"
     full_search(monkeypatch)
     seen.clear()
     ref = engine.run_chunk(CELL, draws, chunk=N)
     assert all(s is None or not s.any() for s in seen) and len(seen) >= calls
-    assert runner.TRACES["count"] - before == traced
     assert list(es.columns) == list(ref.columns)
     assert (~es["unreachable"]).any() and (es["uif"] > 1).any()  # the search did find thresholds
     for col in ref.columns:

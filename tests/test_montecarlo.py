@@ -169,15 +169,16 @@ def test_diverged_draw_is_flagged_and_others_untouched():
             np.testing.assert_array_equal(np.delete(bad[k], 2), np.delete(good[k], 2), err_msg=k)
 
 
-def test_no_recompilation_across_chunks_and_cells():
+def test_no_recompilation_across_chunks_and_cells(max_traces):
     sim = short()
     cell = runner.make_cell(sim, "m3", perturbations_spec=["mass"])
+    max_traces(1)  # chex raises on a second trace
     runner.run_draws(sim, cell, 0, np.arange(8), chunk=4)
-    before = runner.TRACES["count"]
     runner.run_draws(sim, cell, 0, np.arange(8, 20), chunk=4)  # three more chunks, the last padded
     other = runner.make_cell(sim, "m1", params={"m": 1.2}, perturbations_spec=ALL)  # other traced inputs
     runner.run_draws(sim, other, 5, np.arange(4), chunk=4)
-    assert runner.TRACES["count"] == before
+    with pytest.raises(AssertionError, match="traced"):  # the check can fail: a new batch shape retraces
+        runner.run_draws(sim, other, 5, np.arange(6), chunk=6)
 
 
 def test_engine_rows_and_deterministic_cells():
