@@ -367,7 +367,7 @@ def nominal(base: dict, n: int, search_opts: dict, extra: dict | None = None) ->
     for name, (_, m) in (extra or {}).items():
         sub = np.arange(n) < m
         res.update({f"kappa_star_{name}": np.where(sub, res["kappa_star"], np.nan),
-                    f"unreachable_{name}": sub & ~ok, f"criterion_subset_{name}": sub})
+                    f"unreachable_{name}": sub & (not ok), f"criterion_subset_{name}": sub})
     return {**rep, **res}
 
 

@@ -173,6 +173,8 @@ def test_nominal_is_one_without_search_and_zero_perturbation_passes_at_kappa_o(m
     assert (nominal["uif"] == 1.0).all() and (nominal["kappa_star"] == 1.0).all() and nominal.at_lower_bound.all()
     assert list(nominal["criterion_subset_half"]) == [True, True, True, False]
     assert list(nominal["kappa_star_double"][:3]) == [1.0] * 3 and np.isnan(nominal["kappa_star_double"][3])
+    # the same column types as a searched cell's, or the sweep's parts do not merge (pyarrow)
+    assert nominal["unreachable_half"].dtype == bool and not nominal["unreachable_half"].any()
     # A perturbation of size zero goes through the real search and must equal the baseline exactly:
     # it passes at kappa_o even with every tolerance 0 (a baseline flown at another gain would fail).
     zero = {k: 0.0 for k in bisect.RELATIVE}
