@@ -18,7 +18,9 @@ runs per part) twice: ``cold`` includes the compilations, ``warm`` is the second
   flies the whole flight at every probe, and every scan point).
 
 Printed and in ``--json``: seconds per side and cell, the factors before/after (cold and
-warm), and how many rows' kappa* differ between the sides (0 expected against this checkout
+warm wall time, and warm process CPU seconds: on a shared machine the wall time of the same
+code varies by 2x and more with the load, its CPU seconds much less), and how many rows'
+kappa* differ between the sides (0 expected against this checkout
 with early_stop off; a few chaotic draws may differ against another commit's compiled loop).
 The machine may be shared: the load average and the process CPU use are recorded.
 """
@@ -83,10 +85,12 @@ def worker(args) -> None:
             wall = time.perf_counter() - t0
             rec = out["cells"].setdefault(cell["cell"]["cell_id"], {})
             rec[f"{phase}_s"] = wall
-            rec[f"{phase}_cpu_util"] = (time.process_time() - c0) / (wall * len(jax.local_devices()))
+            rec[f"{phase}_cpu_s"] = time.process_time() - c0
+            rec[f"{phase}_cpu_util"] = rec[f"{phase}_cpu_s"] / (wall * len(jax.local_devices()))
             rec["kappa_star"] = np.asarray(df["kappa_star"], float).tolist()
     for phase in ("cold", "warm"):
-        out[f"{phase}_s"] = sum(r[f"{phase}_s"] for r in out["cells"].values())
+        for what in ("s", "cpu_s"):
+            out[f"{phase}_{what}"] = sum(r[f"{phase}_{what}"] for r in out["cells"].values())
     print("RESULT " + json.dumps(out))
 
 
@@ -142,23 +146,25 @@ def main(argv=None):
             for side in args.order.split(","):
                 runs.append(run_side(side, args, cells_json))
                 r = runs[-1]
-                print(f"{side:>6s}: cold {r['cold_s']:7.1f} s, warm {r['warm_s']:7.1f} s  "
+                print(f"{side:>6s}: cold {r['cold_s']:7.1f} s, warm {r['warm_s']:7.1f} s "
+                      f"(CPU {r['warm_cpu_s']:.1f} s)  "
                       + "  ".join(f"{cid} {v['warm_s']:.1f} s" for cid, v in r["cells"].items())
                       + f"  (load {r['load_avg_1min_start']:.1f})", flush=True)
-    best = {side: {ph: min(r[f"{ph}_s"] for r in runs if r["side"] == side) for ph in ("cold", "warm")}
+    best = {side: {ph: min(r[ph] for r in runs if r["side"] == side) for ph in ("cold_s", "warm_s", "warm_cpu_s")}
             for side in ("before", "after")}
     b, a = [r for r in runs if r["side"] == "before"][-1], [r for r in runs if r["side"] == "after"][-1]
     differ = sum(int(np.sum(~np.isclose(a["cells"][c]["kappa_star"], b["cells"][c]["kappa_star"], rtol=1e-12,
                                         equal_nan=True))) for c in a["cells"])
     summary = dict(sweep=args.sweep, draws=sw["draws"], cells=[c["cell_id"] for c in cells],
                    labels={c["cell_id"]: c.get("labels") for c in cells}, before=args.before or "early_stop=False",
-                   factor_cold=best["before"]["cold"] / best["after"]["cold"],
-                   factor_warm=best["before"]["warm"] / best["after"]["warm"], best_s=best,
+                   factor_cold=best["before"]["cold_s"] / best["after"]["cold_s"],
+                   factor_warm=best["before"]["warm_s"] / best["after"]["warm_s"],
+                   factor_warm_cpu=best["before"]["warm_cpu_s"] / best["after"]["warm_cpu_s"], best=best,
                    kappa_star_rows_differ=differ, usable_cpus=executors.usable_cpus(), runs=runs)
     print(f"cells {summary['cells']} ({', '.join(str(v) for v in summary['labels'].values())}), {sw['draws']} draws; "
           f"before = {summary['before']}")
-    print(f"factor before/after: cold {summary['factor_cold']:.2f}x, warm {summary['factor_warm']:.2f}x "
-          f"(best of {args.repeats}); rows whose kappa* differ: {differ}")
+    print(f"factor before/after: cold {summary['factor_cold']:.2f}x, warm {summary['factor_warm']:.2f}x, warm CPU "
+          f"seconds {summary['factor_warm_cpu']:.2f}x (best of {args.repeats}); rows whose kappa* differ: {differ}")
     if args.json:
         Path(args.json).write_text(json.dumps(summary, indent=1))
     return summary
