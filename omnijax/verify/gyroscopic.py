@@ -28,7 +28,7 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 
 from .. import compiled, configs  # noqa: E402
-from ..params import default_params  # noqa: E402
+from ..params import Params, default_params  # noqa: E402
 from . import mujoco_model  # noqa: E402
 
 TAU = 0.02  # s, lag of the servos and of the BLDCs in this check
@@ -214,7 +214,7 @@ def open_loop(cfg_name, params, x0, y0, commands, dt=1e-3, tau=TAU, substeps=1, 
 @compiled.cached
 def _open_loop_runner(cfg_name, pkey, dt, tau, substeps, with_gyro):
     """Compiled open-loop run, by (config, parameter values, dt, tau, substeps, gyro)."""
-    params = default_params(jnp.float64, **{k: (v[0] if len(v) == 1 else list(v)) for k, v in pkey})
+    params = Params(**{k: jnp.asarray(v[0] if len(v) == 1 else v, jnp.float64) for k, v in pkey})  # as given
     period = omnijax_period(configs.get_config(cfg_name), params, dt, tau, substeps, "full" if with_gyro else "off")
 
     def run(x0, y0, commands, w):
