@@ -25,17 +25,18 @@ The maps are an offline analysis: numpy's SVD and jax autodiff for dv/du are fin
 from __future__ import annotations
 
 import argparse
-import functools
 import math
 from pathlib import Path
 
 import numpy as np
 
+from . import compiled
+
 CONFIG_ORDER = ("hedral", "tilt", "half_tilt", "tilt_hedral")
 TOL = 1e-6  # feasibility: residual below TOL m g (force) and TOL m g l (moment)
 
 
-@functools.lru_cache(maxsize=32)
+@compiled.cached
 def _map_fn(config, omega_max, angle_max_deg, steps):
     """jit(vmap) of one attitude -> (u, wrench residual, dimensionless Jacobian), float64."""
     import jax

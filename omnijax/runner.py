@@ -54,6 +54,12 @@ def _chunk_fn(sim: Sim, devices: tuple) -> Callable:
     return jax.jit(fn)
 
 
+def _padded(a, start: int, size: int) -> np.ndarray:
+    """Rows start..start+size of a, the last chunk padded with copies of its last row (fixed shape)."""
+    part = a[start:start + size]
+    return np.concatenate([part, np.repeat(part[-1:], size - len(part), axis=0)])
+
+
 def local_devices(n: int | None = None) -> tuple:
     devs = jax.local_devices()
     return tuple(devs if n is None else devs[:n])
@@ -87,16 +93,8 @@ def run_draws(sim: Sim, cell: CellInputs, seed: int, draws, kappa=1.0, chunk: in
     f = cell.nominal.m.dtype
     parts = []
     for start in range(0, n, size):
-        idx = draws[start:start + size]
-        kap = kappas[start:start + size]
-        qs = quantiles[start:start + size]
-        bs = bounds[start:start + size]
-        pad = size - len(idx)
-        if pad:
-            idx = np.concatenate([idx, np.repeat(idx[-1:], pad)])
-            kap = np.concatenate([kap, np.repeat(kap[-1:], pad, axis=0)])
-            qs = np.concatenate([qs, np.repeat(qs[-1:], pad, axis=0)])
-            bs = np.concatenate([bs, np.repeat(bs[-1:], pad, axis=0)])
+        pad = size - len(draws[start:start + size])
+        idx, kap, qs, bs = (_padded(a, start, size) for a in (draws, kappas, quantiles, bounds))
         out = fn(cell, jnp.asarray(kap, f), jnp.asarray(idx, jnp.uint32), jnp.uint32(seed), jnp.asarray(qs, f),
                  jnp.asarray(bs, f))
         out = jax.tree.map(lambda a, n=size - pad: np.asarray(a)[:n], out)
