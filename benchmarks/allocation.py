@@ -31,7 +31,7 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from omnijax import configs, control, plant, rollout  # noqa: E402
+from omnijax import configs, control, plant, rollout, setup  # noqa: E402
 from omnijax.control import bounded  # noqa: E402
 from omnijax.params import default_params  # noqa: E402
 
@@ -50,7 +50,7 @@ def workload(n, seed=0):
 
 def model_for(cfg, dtype):
     p = default_params(dtype)
-    lim = rollout.default_limits(cfg, dtype=dtype)
+    lim = setup.default_limits(cfg, dtype=dtype)
     return p, lim, control.control_model(cfg, p, control.make_gains("smc", dtype=dtype), lim)
 
 
@@ -144,14 +144,14 @@ def bench_config(name, batch, only=None):
 def bench_rollout(batch, duration=0.1):
     """Cost per closed-loop step (controller + allocation + one RK4 plant step with the actuator
     model) per allocation: ``jit(vmap(rollout))`` on one device, Tilt-Hedral, SMC, maneuver 3."""
-    from omnijax import perturbations, runner
+    from omnijax import perturbations
 
     out = []
     for alloc in bounded.ALLOCATIONS:
-        sim = rollout.make_sim("tilt_hedral", "smc", duration, allocation=alloc)
+        sim = setup.make_sim("tilt_hedral", "smc", duration, allocation=alloc, eval_start=0.0)
         # bounded_rate: with the servo slew limit (150 deg/s) the allocation respects
         spec = [{"kind": "servo_delay"}] if alloc == "bounded_rate" else None
-        cell = runner.make_cell(sim, "m3", perturbations_spec=spec)
+        cell = setup.make_inputs(sim, "m3", perturbations_spec=spec)
         keys = jax.vmap(lambda i: perturbations.draw_key(0, i))(jnp.arange(batch, dtype=jnp.uint32))
 
         def fly(cell, keys, sim=sim):

@@ -3,7 +3,7 @@
     python benchmarks/compare_reference.py [--duration 2] [--tol 1e-9] [--core-json FILE] [--json FILE]
 
 1. Agreement, float64: one omnijax draw with no uncertainties (``record=True``, x64 on,
-   ``make_cell(dtype=float64)``) against ``numpy_reference.simulate``, same workload: Hedral,
+   ``setup.make_inputs(dtype=float64)``) against ``numpy_reference.simulate``, same workload: Hedral,
    SMC (lambda, k, sigma of ``omnijax.control.smc.DEFAULT_GAINS``, asserted equal to the
    reference's), maneuver 3, RK4 dt = control dt = 1 ms, start at the reference pose at t = 0 at
    rest. omnijax's series gives x at the START of control step k (t = k dt) and the command
@@ -40,7 +40,7 @@ import numpy as np  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
-from omnijax import perturbations, rollout as R, runner  # noqa: E402
+from omnijax import perturbations, rollout as R, setup  # noqa: E402
 from omnijax.control import smc  # noqa: E402
 
 STATE = ("X", "Y", "Z", "phi", "theta", "psi", "Xd", "Yd", "Zd", "phid", "thetad", "psid")
@@ -66,9 +66,9 @@ def check_settings() -> None:
 
 def omnijax_series(duration: float, dtype=jnp.float64):
     """(t, x, u_cmd, u_applied) of one omnijax draw with no uncertainties."""
-    sim = R.make_sim("hedral", "smc", duration=duration, dt=1e-3, control_dt=1e-3, eval_start=0.0,
+    sim = setup.make_sim("hedral", "smc", duration=duration, dt=1e-3, control_dt=1e-3, eval_start=0.0,
                      max_delay=0, record=True, initial="rest")  # the reference starts at rest
-    cell = runner.make_cell(sim, "m3", perturbations_spec=[], dtype=dtype)
+    cell = setup.make_inputs(sim, "m3", perturbations_spec=[], dtype=dtype)
     fn = jax.jit(lambda k, key: R.rollout(sim, cell, k, key))
     metrics, _, (t, x, xref, u_cmd, u_app) = fn(jnp.asarray(1.0, dtype), perturbations.draw_key(0, 0))
     return dict(t=np.asarray(t), x=np.asarray(x), u=np.asarray(u_cmd), u_applied=np.asarray(u_app),

@@ -60,6 +60,7 @@ from omnijax import (  # noqa: E402
     perturbations,
     rollout as R,
     runner,
+    setup,
 )
 
 # configs.rank() builds float64 params without x64 enabled: harmless here (rank check only).
@@ -87,9 +88,9 @@ def specs(unc: str) -> list:
 def make(batch: int, unc: str, duration: float, dtype=jnp.float32, record=False):
     """Sim and cell of the workload; every draw flies the whole flight (``early_stop=False``): the
     figure is the cost of a step, not shortened by draws that diverged (all of batch 1 "all")."""
-    sim = R.make_sim("hedral", "smc", duration=duration, dt=DT, control_dt=DT, eval_start=0.0,
+    sim = setup.make_sim("hedral", "smc", duration=duration, dt=DT, control_dt=DT, eval_start=0.0,
                      max_delay=perturbations.max_delay_steps(specs(unc), DT), record=record)._replace(early_stop=False)
-    cell = runner.make_cell(sim, "m3", perturbations_spec=specs(unc), dtype=dtype)
+    cell = setup.make_inputs(sim, "m3", perturbations_spec=specs(unc), dtype=dtype)
     return sim, cell
 
 

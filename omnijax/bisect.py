@@ -17,7 +17,7 @@ from dataclasses import asdict, dataclass, fields, replace
 import numpy as np
 import pandas as pd
 
-from . import metrics, perturbations, runner, stats
+from . import defaults as D, metrics, perturbations, runner, stats
 
 # Relative tolerances: result column <= baseline column + tolerance.
 RELATIVE = dict(settle_tol="settling_time", rms_pos_tol="rms_pos", max_pos_tol="max_pos",
@@ -28,9 +28,6 @@ ABSOLUTE = dict(max_chatter_omega="chatter_omega", max_chatter_beta="chatter_bet
 BASELINE_COLUMNS = tuple(RELATIVE.values())
 READINGS = ("scalar", "vector")
 K_BASE = np.array([1.0, 1.0, 1.0, 2.0, 2.0, 2.0])  # the SMC's default k (control.smc), for tests without a cell
-# bisect: keys of a sweep (schema) with their defaults; the search's own are those of ``search``.
-SEARCH_DEFAULTS = dict(kappa_o=1.0, kappa_hi=100.0, iterations=8, scan_points=5, reading="scalar",
-                       criterion_draws=128, holdout=True, beta=1e-6)
 _RENAMED = dict(rms_pos="rms_pos_tol", rms_att_deg="rms_att_tol_deg", settle_by="settle_tol",
                 max_pos="max_pos_tol", max_att_deg="max_att_tol_deg")
 
@@ -45,15 +42,15 @@ class PassCriterion:
     (criteria.settle_pos, settle_att_deg), so a draw that settles before the evaluation window
     meets the error floors. The absolute chattering and saturation bounds are off by default."""
 
-    settle_tol: float | None = 1.0  # s, settling_time <= baseline + this
-    rms_pos_tol: float | None = 0.01  # m, over the evaluation window
-    max_pos_tol: float | None = 0.01  # m
-    rms_att_tol_deg: float | None = 0.5  # deg
-    max_att_tol_deg: float | None = 0.5  # deg
-    max_chatter_omega: float | None = None  # rad/s per s (total variation), absolute
-    max_chatter_beta: float | None = None  # deg per s, absolute
-    max_sat_omega_frac: float | None = None  # absolute
-    max_sat_angle_frac: float | None = None  # absolute
+    settle_tol: float | None = D.PASS["settle_tol"]  # s, settling_time <= baseline + this
+    rms_pos_tol: float | None = D.PASS["rms_pos_tol"]  # m, over the evaluation window
+    max_pos_tol: float | None = D.PASS["max_pos_tol"]  # m
+    rms_att_tol_deg: float | None = D.PASS["rms_att_tol_deg"]  # deg
+    max_att_tol_deg: float | None = D.PASS["max_att_tol_deg"]  # deg
+    max_chatter_omega: float | None = D.PASS["max_chatter_omega"]  # rad/s per s (total variation), absolute
+    max_chatter_beta: float | None = D.PASS["max_chatter_beta"]  # deg per s, absolute
+    max_sat_omega_frac: float | None = D.PASS["max_sat_omega_frac"]  # absolute
+    max_sat_angle_frac: float | None = D.PASS["max_sat_angle_frac"]  # absolute
 
     @classmethod
     def from_dict(cls, d: dict | None) -> PassCriterion:
@@ -124,7 +121,8 @@ def kappa_array(kappa, reading: str):
     return np.stack([kappa, kappa], axis=-1) if reading == "vector" else kappa
 
 
-def baseline(sim, cell, seed, kappa_o=1.0, reading="scalar", chunk=1024, devices=None) -> dict:
+def baseline(sim, cell, seed, kappa_o=D.BISECT["kappa_o"], reading=D.BISECT["reading"], chunk=1024,
+             devices=None) -> dict:
     """The original behaviour: the nominal plant (every perturbation off) flown at kappa_o.
     The nominal plant draws nothing at random, so one run serves every draw: {column: (1,)}."""
     nominal = cell._replace(pert=perturbations.build([], cell.nominal.m.dtype))
@@ -199,8 +197,9 @@ class _Search:
         return np.where(self.at_lo, self.k0, np.where(self.any_pass, np.exp(self.hi), np.nan))
 
 
-def search(sim, cell, seed, draws, criterion: PassCriterion, base: dict | None = None, kappa_o=1.0, kappa_hi=100.0,
-           iterations=8, scan_points=5, reading="scalar", extra: dict | None = None, chunk=1024, devices=None,
+def search(sim, cell, seed, draws, criterion: PassCriterion, base: dict | None = None, kappa_o=D.BISECT["kappa_o"],
+           kappa_hi=D.BISECT["kappa_hi"], iterations=D.BISECT["iterations"], scan_points=D.BISECT["scan_points"],
+           reading=D.BISECT["reading"], extra: dict | None = None, chunk=1024, devices=None,
            passes=None, early_stop=True) -> dict:
     """kappa*_n per draw (the smallest kappa >= kappa_o that passes) and the UIF, with metrics at kappa*.
 
@@ -354,7 +353,7 @@ def search(sim, cell, seed, draws, criterion: PassCriterion, base: dict | None =
 def nominal(base: dict, n: int, search_opts: dict, extra: dict | None = None) -> dict:
     """Rows of the nominal cell: it is the baseline, so UIF = 1 by definition (no search); if the
     designed system itself fails (baseline status not ok), kappa* is NaN (unreachable)."""
-    o = {**SEARCH_DEFAULTS, **search_opts}
+    o = {**D.BISECT, **search_opts}
     ok = bool(np.asarray(base["status"])[0] == 0)
     rep = {k: np.repeat(np.asarray(v)[:1], n, axis=0) for k, v in base.items() if k not in ("kappa", "draw")}
     k_o = float(o["kappa_o"])
@@ -372,8 +371,8 @@ def nominal(base: dict, n: int, search_opts: dict, extra: dict | None = None) ->
 
 
 def certify(sim, cell, seed, draws, criterion: PassCriterion, base: dict | None, kappa_star, at_lower_bound,
-            kappa_o=1.0, reading="scalar", holdout=True, holdout_draws=None, chunk=1024, devices=None,
-            passes=None, early_stop=True) -> dict:
+            kappa_o=D.BISECT["kappa_o"], reading=D.BISECT["reading"], holdout=D.BISECT["holdout"],
+            holdout_draws=None, chunk=1024, devices=None, passes=None, early_stop=True) -> dict:
     """The certificate gain and its held-out check, per draw.
 
     kappa_cert = max kappa* over the draws (NaN if any is unreachable): the scenario solution
@@ -441,7 +440,7 @@ def uif_table(df: pd.DataFrame, level=0.95, beta=None) -> tuple[pd.DataFrame, st
     halved and doubled (on the criterion subset). The text gives, per group of label columns,
     the Kendall tau between the rankings of the uncertainties under the three criteria."""
     if beta is None:
-        beta = ((df.attrs.get("manifest") or {}).get("sweep", {}).get("bisect") or {}).get("beta", 1e-6)
+        beta = ((df.attrs.get("manifest") or {}).get("sweep", {}).get("bisect") or {}).get("beta", D.BISECT["beta"])
     by = _group_columns(df)
     rows = []
     for _, h in _cells(df, by):
@@ -452,7 +451,7 @@ def uif_table(df: pd.DataFrame, level=0.95, beta=None) -> tuple[pd.DataFrame, st
         p95 = stats.quantile_ci(u, 0.95, level, lower_end=1.0)
         k0 = int(h["at_lower_bound"].sum()) if "at_lower_bound" in h else 0
         row = {**{c: first[c] for c in by}, "perturbation": first.get("perturbation", "?"),
-               "kappa_o": float(first.get("kappa_o", 1.0)), "draws": n,
+               "kappa_o": float(first.get("kappa_o", D.BISECT["kappa_o"])), "draws": n,
                "uif_median": med[0], "uif_median_lo": med[1], "uif_median_hi": med[2],
                "uif_p95": p95[0], "uif_p95_lo": p95[1], "uif_p95_hi": p95[2],
                "uif_p5": stats.quantile_ci(u, 0.05, level)[0], "uif_max": float(np.max(u)),

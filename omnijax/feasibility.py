@@ -1,7 +1,7 @@
 """Where each airframe can hover: maps over attitude of hover feasibility within the actuator
 bounds, the minimum power and the allocation's smallest singular value (issue 16, item 3).
 
-    python -m omnijax.feasibility [--out results/reference] [--step 5] [--omega-max 1500] [--angle-max 90]
+    python -m omnijax.feasibility [--out results/reference] [--step 5] [--omega-max RAD_S] [--angle-max DEG]
 
 A hover at attitude o = (phi, theta, psi) needs the body wrench w = [m g R_O e_z; 0] (eq.
 positioneq with x'' = 0; R_O e_z does not depend on psi, so yaw 0 loses nothing, and (phi,
@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import compiled
+from . import compiled, defaults as D
 
 CONFIG_ORDER = ("hedral", "tilt", "half_tilt", "tilt_hedral")
 TOL = 1e-6  # feasibility: residual below TOL m g (force) and TOL m g l (moment)
@@ -42,15 +42,14 @@ def _map_fn(config, omega_max, angle_max_deg, steps):
     import jax
     import jax.numpy as jnp
 
-    from . import configs, frames, rollout
+    from . import configs, frames, setup
     from .control import allocation, bounded
     from .params import default_params, hover_speed
 
-    jax.config.update("jax_enable_x64", True)
     f = jnp.float64
     cfg = configs.get_config(config)
     p = default_params(f)
-    lim = rollout.default_limits(cfg, omega_max, angle_max_deg, f)
+    lim = setup.default_limits(cfg, omega_max, angle_max_deg, f)
     Gb = configs.G_b(cfg, p)
     bm = bounded.make_model(Gb, allocation.pinv_rows(Gb, scale=p.k_f), p.k_f, lim)
     mg, mgl = p.m * p.g, p.m * p.g * p.l
@@ -69,12 +68,15 @@ def _map_fn(config, omega_max, angle_max_deg, steps):
     return jax.jit(jax.vmap(one)), float(mg), float(mgl), float(p.k_f), configs.rank(cfg)
 
 
-def hover_map(config, roll_deg, pitch_deg, omega_max=1500.0, angle_max_deg=90.0, steps=30) -> dict:
+def hover_map(config, roll_deg, pitch_deg, omega_max=D.OMEGA_MAX, angle_max_deg=D.ANGLE_MAX_DEG, steps=30) -> dict:
     """Arrays (len(pitch_deg), len(roll_deg)): feasible, npcf, sigma_min, force_res (N),
-    moment_res (N m), and u (..., nu) the allocated actuator values."""
-    fn, mg, mgl, k_f, rank = _map_fn(str(config), float(omega_max), float(angle_max_deg), int(steps))
+    moment_res (N m), and u (..., nu) the allocated actuator values (float64, in ``precision.x64``)."""
+    from . import precision
+
     P, R = np.meshgrid(np.radians(pitch_deg), np.radians(roll_deg), indexing="ij")
-    u, r, J, vnorm = (np.asarray(a) for a in fn(R.ravel(), P.ravel()))
+    with precision.x64():
+        fn, mg, mgl, k_f, rank = _map_fn(str(config), float(omega_max), float(angle_max_deg), int(steps))
+        u, r, J, vnorm = (np.asarray(a) for a in fn(R.ravel(), P.ravel()))
     fr, mr = np.linalg.norm(r[:, :3], axis=1), np.linalg.norm(r[:, 3:], axis=1)
     feasible = (fr < TOL * mg) & (mr < TOL * mgl)
     sig = np.linalg.svd(J, compute_uv=False)[:, 5] if rank == 6 else np.zeros(len(fr))
@@ -85,7 +87,7 @@ def hover_map(config, roll_deg, pitch_deg, omega_max=1500.0, angle_max_deg=90.0,
                 moment_res=mr.reshape(shape), u=u.reshape(shape + (u.shape[-1],)))
 
 
-def all_maps(step=5.0, omega_max=1500.0, angle_max_deg=90.0, configs_=CONFIG_ORDER) -> tuple:
+def all_maps(step=5.0, omega_max=D.OMEGA_MAX, angle_max_deg=D.ANGLE_MAX_DEG, configs_=CONFIG_ORDER) -> tuple:
     """(roll_deg, pitch_deg, {config: hover_map})."""
     roll = np.arange(-180.0, 180.0 + 1e-9, step)
     pitch = np.arange(-90.0, 90.0 + 1e-9, step)
@@ -180,8 +182,10 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m omnijax.feasibility", description=__doc__.split("\n")[0])
     ap.add_argument("--out", default="results/reference", help="folder for feasibility.png and feasibility.md")
     ap.add_argument("--step", type=float, default=5.0, help="grid step in roll and pitch, deg (default 5)")
-    ap.add_argument("--omega-max", type=float, default=1500.0, help="rotor speed bound, rad/s")
-    ap.add_argument("--angle-max", type=float, default=90.0, help="servo range +-, deg")
+    ap.add_argument("--omega-max", type=float, default=D.OMEGA_MAX,
+                    help=f"rotor speed bound, rad/s (default {D.OMEGA_MAX:g})")
+    ap.add_argument("--angle-max", type=float, default=D.ANGLE_MAX_DEG,
+                    help=f"servo range +-, deg (default {D.ANGLE_MAX_DEG:g})")
     ap.add_argument("--name", default="feasibility", help="file stem (default feasibility)")
     a = ap.parse_args(argv)
     if not (0 < a.step <= 90 and math.isfinite(a.step)):

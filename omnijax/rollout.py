@@ -17,13 +17,12 @@ share is undecided, so a chunk stops when all its draws have.
 """
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
-from . import actuators, configs, control, metrics, perturbations, plant, trajectories
+from . import actuators, configs, control, defaults as D, metrics, perturbations, plant, trajectories
 from .configs import Configuration
 from .integrate import rk4_step_inputs, simpson
 from .params import Params
@@ -41,9 +40,9 @@ class Sim(NamedTuple):
     dist_every: int  # plant steps per update of the random disturbance
     max_delay: int  # length of the transport-delay line, plant steps
     record: bool = False  # also return the time series
-    initial: str = "reference"  # 'reference': start on x_d(0), x_d'(0); 'rest': at x_d(0) with zero velocity
-    allocation: str = "min_norm"  # 'min_norm' | 'bounded' | 'bounded_rate' (control.ALLOCATIONS): a mode, static
-    early_stop: bool = True  # stop decided draws (module docstring); False: every draw flies the whole flight
+    initial: str = D.INITIAL  # 'reference': start on x_d(0), x_d'(0); 'rest': at x_d(0) with zero velocity
+    allocation: str = D.ALLOCATION  # 'min_norm' | 'bounded' | 'bounded_rate' (control.ALLOCATIONS): a mode, static
+    early_stop: bool = D.EARLY_STOP  # stop decided draws (module docstring); False: every draw flies the whole flight
 
     @property
     def dt_c(self):
@@ -82,49 +81,6 @@ class CellInputs(NamedTuple):
 INITIAL_STATES = ("reference", "rest")
 BLOCK_STEPS = 250  # control steps per block of the time loop: a decided draw stops at most this late
 DECIDE_MARGIN = 1e-5  # relative: a lower bound must exceed its upper bound by this much (round-off of the two paths)
-
-
-def make_sim(config, controller, duration, dt=1e-3, control_dt=None, eval_start=0.0, disturbance_rate_hz=100.0,
-             max_delay=0, record=False, initial="reference", allocation="min_norm") -> Sim:
-    """Validate rates and build the static Sim."""
-    cfg = configs.get_config(config) if isinstance(config, str) else config
-    kind = control.get_controller(controller)
-    configs.require_full_rank(cfg, f"the {kind} controller")
-    control_dt = dt if control_dt is None else control_dt
-    for name, v in (("dt", dt), ("control_dt", control_dt), ("duration", duration)):
-        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-            raise ValueError(f"{name} must be a positive number of seconds, got {v!r}")
-    n_sub = round(control_dt / dt)
-    if n_sub < 1 or abs(n_sub * dt - control_dt) > 1e-9 * control_dt:
-        raise ValueError(f"control_dt = {control_dt} s must be a whole multiple of the plant step dt = {dt} s "
-                         f"(the control rate must divide the plant rate)")
-    n_steps = round(duration / control_dt)
-    if n_steps < 1:
-        raise ValueError(f"duration = {duration} s is shorter than one control step ({control_dt} s)")
-    if not 0 <= eval_start < duration:
-        raise ValueError(f"eval_start = {eval_start} s must lie in [0, duration = {duration} s)")
-    if initial not in INITIAL_STATES:
-        raise ValueError(f"initial = {initial!r}: expected one of {list(INITIAL_STATES)}")
-    dist_every = max(1, round(1.0 / (disturbance_rate_hz * dt)))
-    return Sim(cfg, kind, float(dt), int(n_sub), int(n_steps), int(round(eval_start / control_dt)), int(dist_every),
-               int(max_delay), bool(record), initial, allocation=control.get_allocation(allocation))
-
-
-def default_limits(cfg: Configuration, omega_max=1500.0, angle_max_deg=90.0, dtype=jnp.float32):
-    """Actuator bounds: omega in [0, omega_max] (rad/s), |angle| <= angle_max (deg); None: unbounded."""
-    om = math.inf if omega_max is None else float(omega_max)
-    an = math.inf if angle_max_deg is None else math.radians(float(angle_max_deg))
-    ns = cfg.nv - 4
-    lo = jnp.asarray([0.0] * 4 + [-an] * ns, dtype)
-    hi = jnp.asarray([om] * 4 + [an] * ns, dtype)
-    return lo, hi
-
-
-def default_criteria(dtype=jnp.float32, settle_pos=0.01, settle_att_deg=0.5, diverge_pos=5.0, diverge_att_deg=90.0,
-                     min_cos_theta=1e-2) -> Criteria:
-    return Criteria(*(jnp.asarray(v, dtype) for v in
-                      (settle_pos, math.radians(settle_att_deg), diverge_pos, math.radians(diverge_att_deg),
-                       min_cos_theta)))
 
 
 def disturbance(sim: Sim, draw: perturbations.Draw, j):

@@ -13,30 +13,9 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, PartitionSpec as P
 
-from . import compiled, control, perturbations, trajectories
+from . import compiled, defaults as D, perturbations
 from .metrics import DECIDABLE
-from .params import Params, default_params, validate
-from .rollout import CellInputs, Sim, default_criteria, default_limits, rollout
-
-
-def make_cell(sim: Sim, maneuver="m3", params: dict | Params | None = None, gains: dict | None = None,
-              perturbations_spec=None, omega_max=1500.0, angle_max_deg=90.0, criteria: dict | None = None,
-              dtype=jnp.float32) -> CellInputs:
-    """Traced inputs of one cell from user-level settings (validated)."""
-    if isinstance(params, Params):
-        validate(params)
-        nominal = Params(*(jnp.asarray(x, dtype) for x in params))
-    else:
-        nominal = default_params(dtype, **(params or {}))
-    traj = trajectories.Trajectory(*(jnp.asarray(a, dtype) for a in trajectories.get_maneuver(maneuver)))
-    return CellInputs(
-        nominal=nominal,
-        gains=control.make_gains(sim.controller, gains, dtype),
-        traj=traj,
-        pert=perturbations.build(perturbations_spec or [], dtype),
-        limits=default_limits(sim.cfg, omega_max, angle_max_deg, dtype),
-        crit=default_criteria(dtype, **(criteria or {})),
-    )
+from .rollout import CellInputs, Sim, rollout
 
 
 @compiled.cached
@@ -65,7 +44,7 @@ def local_devices(n: int | None = None) -> tuple:
     return tuple(devs if n is None else devs[:n])
 
 
-def run_draws(sim: Sim, cell: CellInputs, seed: int, draws, kappa=1.0, chunk: int = 1024, devices=None,
+def run_draws(sim: Sim, cell: CellInputs, seed: int, draws, kappa=D.KAPPA, chunk: int = 1024, devices=None,
               on_chunk: Callable | None = None, quantiles=None, bounds=None) -> dict:
     """Run draws (global indices) of one cell; returns {column: np.ndarray} with one entry per draw.
 

@@ -16,8 +16,9 @@ import warnings
 import numpy as np
 import pandas as pd
 
+from . import defaults as D
+
 OUTPUTS = ("rms_pos", "rms_att_deg", "npcf", "pass")
-DEFAULTS = dict(samples=1024, draw=0, bootstrap=1000, confidence=0.95)
 Q_EDGE = 1e-6  # quantiles are kept inside (0, 1): the inverse CDF of a normal magnitude is infinite at 0 and 1
 Q_PREFIX = "q_"
 
@@ -38,7 +39,7 @@ def n_samples(n_factors: int, samples: int) -> int:
     return int(samples) * (int(n_factors) + 2)
 
 
-def saltelli(names, samples: int = 1024, seed: int = 0) -> np.ndarray:
+def saltelli(names, samples: int = D.SENSITIVITY["samples"], seed: int = 0) -> np.ndarray:
     """The Saltelli design in quantile space, (N (D + 2), D), reproducible from ``seed``."""
     from SALib.sample import sobol
 
@@ -58,7 +59,8 @@ def quantile_matrix(X, names) -> np.ndarray:
     return q
 
 
-def analyze(Y, names, bootstrap: int = 1000, confidence: float = 0.95, seed: int = 0) -> pd.DataFrame:
+def analyze(Y, names, bootstrap: int = D.SENSITIVITY["bootstrap"], confidence: float = D.SENSITIVITY["confidence"],
+            seed: int = 0) -> pd.DataFrame:
     """Sobol' S1 and ST of output ``Y`` (rows in Saltelli order) with their bootstrap half-widths.
     A constant output has no variance to apportion: its indices are NaN."""
     from SALib.analyze import sobol
@@ -76,7 +78,7 @@ def analyze(Y, names, bootstrap: int = 1000, confidence: float = 0.95, seed: int
                          "ST_conf": r["ST_conf"]})
 
 
-def responses(h: pd.DataFrame, diverge_pos=5.0, diverge_att_deg=90.0) -> tuple[dict, int]:
+def responses(h: pd.DataFrame, diverge_pos=D.DIVERGE_POS, diverge_att_deg=D.DIVERGE_ATT_DEG) -> tuple[dict, int]:
     """The outputs of one cell's rows in Saltelli order, and the number of failed samples. A failed
     sample (status not ok) has no whole-flight metric: its rms_pos and rms_att_deg are censored at
     the failure thresholds (criteria.diverge_pos, diverge_att_deg), its npcf at the largest of
@@ -107,8 +109,8 @@ def sensitivity_table(df: pd.DataFrame) -> tuple[pd.DataFrame, str]:
 
     by = _group_columns(df)
     man = (df.attrs.get("manifest") or {}).get("sweep", {})
-    crit = man.get("criteria") or {}
-    opts = {**DEFAULTS, **(man.get("sensitivity") or {})}
+    crit = {**D.CRITERIA, **(man.get("criteria") or {})}
+    opts = {**D.SENSITIVITY, **(man.get("sensitivity") or {})}
     key = ["cell_id"] if "cell_id" in df.columns else by + ["perturbation"]
     tables, lines = [], []
     for _, h in df.groupby(key, sort=False, dropna=False, observed=True):
@@ -117,11 +119,11 @@ def sensitivity_table(df: pd.DataFrame) -> tuple[pd.DataFrame, str]:
         if len(h) % (len(names) + 2) or h["draw"].to_numpy().tolist() != list(range(len(h))):
             raise ValueError(f"sensitivity rows of cell {h.iloc[0].get('cell_id', '?')}: {len(h)} rows is not "
                              f"N (D + 2) for D = {len(names)} factors (an incomplete run?)")
-        ys, failed = responses(h, crit.get("diverge_pos", 5.0), crit.get("diverge_att_deg", 90.0))
+        ys, failed = responses(h, crit["diverge_pos"], crit["diverge_att_deg"])
         first = h.iloc[0]
         t = pd.DataFrame({"factor": names})
         for out, y in ys.items():
-            s = analyze(y, names, opts["bootstrap"], opts["confidence"], int(first.get("seed", 0)))
+            s = analyze(y, names, opts["bootstrap"], opts["confidence"], int(first.get("seed", D.SEED)))
             for col in ("S1", "S1_conf", "ST", "ST_conf"):
                 t[f"{out}_{col}"] = s[col].to_numpy()
         for c in reversed(by + ["perturbation"]):
@@ -176,25 +178,22 @@ def sensitivity_figure(table: pd.DataFrame, path) -> None:
     plt.close(fig)
 
 
-def run_rows(cell: dict, sim, inputs, seed: int, draws, crit, batch: int = 1024, devices=None) -> dict:
-    """Rows ``draws`` of a cell's Saltelli design, each flown at kappa_o (the cell's ``kappa``) with
-    every factor's magnitude at its design quantile and the signs of draw ``sensitivity.draw``;
+def run_rows(cell, sim, inputs, seed: int, draws, crit, batch: int = 1024, devices=None) -> dict:
+    """Rows ``draws`` of a ``Cell``'s Saltelli design, each flown at kappa_o (the cell's ``kappa``)
+    with every factor's magnitude at its design quantile and the signs of draw ``sensitivity.draw``;
     ``pass`` is ``crit`` against the baseline (the nominal plant at kappa_o). Called by
     ``engine.run_chunk``."""
     from . import bisect, runner
 
-    if "sensitivity" not in cell:
-        raise ValueError("a sensitivity cell needs its 'sensitivity' section (samples, draw, ...): "
-                         "omnijax.sweep.expand copies it from the sweep")
-    opts = {**DEFAULTS, **cell["sensitivity"]}
-    names = factors(cell.get("perturbations") or [])
-    X = saltelli(names, int(opts["samples"]), seed)
+    opts = cell.sensitivity
+    names = factors(list(cell.perturbations))
+    X = saltelli(names, int(opts.samples), seed)
     draws = np.asarray(draws)
     if draws.max() >= len(X):
         raise ValueError(f"sensitivity: row {int(draws.max())} beyond the design's {len(X)} rows")
-    kappa_o = float(cell.get("kappa", 1.0))
+    kappa_o = float(cell.kappa)
     base = bisect.baseline(sim, inputs, seed, kappa_o, "scalar", batch, devices)
-    key = np.full(len(draws), int(opts["draw"]))
+    key = np.full(len(draws), int(opts.draw))
     res = runner.run_draws(sim, inputs, seed, key, kappa=kappa_o, chunk=batch, devices=devices,
                            quantiles=quantile_matrix(X[draws], names))
     res["pass"] = crit.passes(res, base).astype(float)

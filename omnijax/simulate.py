@@ -24,7 +24,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from . import compiled
+from . import compiled, defaults as D
 
 RECORD_BUDGET = 1 << 30  # bytes of time series a replay may record for the lanes of one device
 COMPARED = ("status", "rms_pos", "max_pos", "rms_att_deg", "max_att_deg", "settling_time", "pcf", "npcf",
@@ -43,10 +43,11 @@ class Result(NamedTuple):
     input_names: tuple
 
 
-def cell_view(config="hedral", controller="smc", maneuver="m3", duration=20.0, dt=1e-3, control_dt=None,
-              eval_start=5.0, params=None, gains=None, perturbations_spec=None, kappa=1.0, seed=0,
-              omega_max=1500.0, angle_max_deg=90.0, dtype="float32") -> dict:
-    """The settings of one flight, in the shape of a sweep cell (``--set`` keys address it)."""
+def cell_view(config=D.CONFIG, controller=D.CONTROLLER, maneuver=D.MANEUVER, duration=D.DURATION, dt=D.DT,
+              control_dt=D.CONTROL_DT, eval_start=D.EVAL_START, params=None, gains=None, perturbations_spec=None,
+              kappa=D.KAPPA, seed=D.SEED, omega_max=D.OMEGA_MAX, angle_max_deg=D.ANGLE_MAX_DEG, dtype=D.DTYPE) -> dict:
+    """The settings of one flight, in the shape of a sweep cell (``--set`` keys address it); the
+    evaluation window opens at ``min(eval_start, duration / 2)`` (s)."""
     sim = dict(duration=duration, dt=dt, eval_start=min(eval_start, duration / 2), dtype=dtype)
     if control_dt is not None:
         sim["control_dt"] = control_dt
@@ -62,7 +63,7 @@ def check_view(view: dict, source: str = "omnijax simulate") -> dict:
     """The engine cell of a flight's settings, validated exactly like a one-cell sweep file."""
     from .sweep import expand, schema
 
-    raw = {"name": "simulate", "seed": view.get("seed", 0), "draws": 1,
+    raw = {"name": "simulate", "seed": view.get("seed", D.SEED), "draws": 1,
            "grid": {a: [view[a]] for a in AXES if a in view and view[a] is not None}}
     for key in ("sim", "limits", "criteria"):
         if view.get(key):
@@ -96,25 +97,35 @@ def _flight(sim):
     return jax.jit(lambda inputs, kappa, key: rollout.rollout(sim, inputs, kappa, key))
 
 
+def _scope(cell: dict):
+    """jax's x64 mode for the cell's dtype (``omnijax.precision``)."""
+    from . import precision
+    from .cell import Cell
+
+    return precision.scope(Cell.from_dict(cell).sim.dtype)
+
+
 def fly(cell: dict, draw: int = 0, robust: bool = True) -> Result:
     """One draw of a cell, unbatched, with its time series."""
     import jax.numpy as jnp
 
     from . import engine, perturbations
 
-    sim, inputs = engine.build(cell)
-    sim = sim._replace(record=True)
-    if not robust and sim.controller == "smc":
-        inputs = inputs._replace(gains=inputs.gains._replace(k=jnp.zeros_like(inputs.gains.k)))
-    f = inputs.nominal.m.dtype
-    out, sampled, series = _flight(sim)(inputs, jnp.asarray(float(cell.get("kappa", 1.0)), f),
-                                        perturbations.draw_key(int(cell.get("seed", 0)), int(draw)))
-    return _result(out, sampled, series, sim.cfg.input_names)
+    with _scope(cell):
+        sim, inputs = engine.build(cell)
+        sim = sim._replace(record=True)
+        if not robust and sim.controller == "smc":
+            inputs = inputs._replace(gains=inputs.gains._replace(k=jnp.zeros_like(inputs.gains.k)))
+        f = inputs.nominal.m.dtype
+        out, sampled, series = _flight(sim)(inputs, jnp.asarray(float(cell.get("kappa", D.KAPPA)), f),
+                                            perturbations.draw_key(int(cell.get("seed", D.SEED)), int(draw)))
+        return _result(out, sampled, series, sim.cfg.input_names)
 
 
-def simulate(config="hedral", controller="smc", maneuver="m3", duration=20.0, dt=1e-3, control_dt=None,
-             eval_start=5.0, params=None, gains=None, perturbations_spec=None, robust=True, kappa=1.0, seed=0,
-             draw=0, omega_max=1500.0, angle_max_deg=90.0, dtype="float32") -> Result:
+def simulate(config=D.CONFIG, controller=D.CONTROLLER, maneuver=D.MANEUVER, duration=D.DURATION, dt=D.DT,
+             control_dt=D.CONTROL_DT, eval_start=D.EVAL_START, params=None, gains=None, perturbations_spec=None,
+             robust=True, kappa=D.KAPPA, seed=D.SEED, draw=0, omega_max=D.OMEGA_MAX, angle_max_deg=D.ANGLE_MAX_DEG,
+             dtype=D.DTYPE) -> Result:
     """Run one draw and return its time series and metrics (``dtype``: 'float32', 'float64'
     or the jnp dtype)."""
     dtype = dtype if isinstance(dtype, str) else np.dtype(dtype).name
@@ -193,15 +204,17 @@ def _batched(cell: dict, lanes, lane: int, record: bool, n_dev: int):
 
     from . import engine, metrics, perturbations, runner
 
-    sim, inputs = engine.build(cell)
-    sim = sim._replace(record=record)
-    f = inputs.nominal.m.dtype
-    idx = np.tile(np.asarray(lanes), n_dev)
-    n = len(idx)
-    fn = runner._chunk_fn(sim, tuple(jax.local_devices()[:n_dev]))
-    quantiles = jnp.full((n, len(perturbations.NAMES)), jnp.nan, f)
-    res = fn(inputs, jnp.full((n,), float(cell.get("kappa", 1.0)), f), jnp.asarray(idx, jnp.uint32),
-             jnp.uint32(int(cell.get("seed", 0))), quantiles, jnp.full((n, len(metrics.DECIDABLE)), jnp.inf, f))
+    with _scope(cell):
+        sim, inputs = engine.build(cell)
+        sim = sim._replace(record=record)
+        f = inputs.nominal.m.dtype
+        idx = np.tile(np.asarray(lanes), n_dev)
+        n = len(idx)
+        fn = runner._chunk_fn(sim, tuple(jax.local_devices()[:n_dev]))
+        quantiles = jnp.full((n, len(perturbations.NAMES)), jnp.nan, f)
+        res = fn(inputs, jnp.full((n,), float(cell.get("kappa", D.KAPPA)), f), jnp.asarray(idx, jnp.uint32),
+                 jnp.uint32(int(cell.get("seed", D.SEED))), quantiles,
+                 jnp.full((n, len(metrics.DECIDABLE)), jnp.inf, f))
     if record:
         return _result(*res, sim.cfg.input_names, lane=lane)
     conv = lambda d: {k: np.asarray(v)[lane].item() for k, v in d.items()}  # noqa: E731
@@ -225,7 +238,7 @@ def replay(folder, cell_id: str, draw: int, overrides: dict | None = None) -> Re
         raise SweepError(f"{path}: holds no row of draw {draw}")
     row = row.iloc[0].to_dict()
     cell = dict(meta["cell"])
-    mode = cell.get("mode", "simulate")
+    mode = cell.get("mode", D.MODE)
     notes = []
     if mode != "simulate":  # a search row: fly it at its kappa*
         k = row.get("kappa_star", math.nan)
@@ -267,7 +280,8 @@ def replay(folder, cell_id: str, draw: int, overrides: dict | None = None) -> Re
 def _series_bytes(cell: dict, lanes: int) -> int:
     from . import engine
 
-    sim, inputs = engine.build(cell)
+    with _scope(cell):
+        sim, inputs = engine.build(cell)
     per_step = 1 + 12 + 6 + sim.cfg.nv * (1 + sim.n_sub)
     return lanes * sim.n_steps * per_step * np.dtype(inputs.nominal.m.dtype).itemsize
 
@@ -430,13 +444,14 @@ def perturbation_arg(text: str):
 
 def add_arguments(ap: argparse.ArgumentParser) -> None:
     """The options of ``omnijax simulate`` (no jax imported here)."""
-    ap.add_argument("--config", default=None, help="hedral, tilt, tilt_hedral (default hedral)")
-    ap.add_argument("--controller", default=None, help="smc or pid (default smc)")
-    ap.add_argument("--maneuver", default=None, help="m1..m4 (default m3)")
-    ap.add_argument("--duration", type=float, default=None, help="s (default 20)")
-    ap.add_argument("--dt", type=float, default=None, help="plant (RK4) step, s (default 1e-3)")
+    ap.add_argument("--config", default=None, help=f"hedral, tilt, tilt_hedral (default {D.CONFIG})")
+    ap.add_argument("--controller", default=None, help=f"smc or pid (default {D.CONTROLLER})")
+    ap.add_argument("--maneuver", default=None, help=f"m1..m4 (default {D.MANEUVER})")
+    ap.add_argument("--duration", type=float, default=None, help=f"s (default {D.DURATION:g})")
+    ap.add_argument("--dt", type=float, default=None, help=f"plant (RK4) step, s (default {D.DT:g})")
     ap.add_argument("--control-dt", type=float, default=None, help="control period, s (multiple of dt)")
-    ap.add_argument("--eval-start", type=float, default=None, help="start of the evaluation window, s (default 5)")
+    ap.add_argument("--eval-start", type=float, default=None,
+                    help=f"start of the evaluation window, s (default {D.EVAL_START:g})")
     ap.add_argument("--perturbation", action="append", default=[], metavar="SPEC",
                     help="a kind, KIND=MAGNITUDE (e.g. mass=0.1, bldc_error='{uniform: [0.04, 0.1]}') or a YAML "
                          "mapping with kind, magnitude and options (repeatable)")
@@ -444,7 +459,7 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
                     help="physical parameter override, e.g. e=0.1 (repeatable)")
     ap.add_argument("--gain", action="append", default=[], metavar="NAME=VALUE",
                     help="controller gain override (repeatable)")
-    ap.add_argument("--kappa", type=float, default=None, help="SMC robust-gain scale (default 1)")
+    ap.add_argument("--kappa", type=float, default=None, help=f"SMC robust-gain scale (default {D.KAPPA:g})")
     ap.add_argument("--no-robust", action="store_true", help="SMC without its switching term (k = 0)")
     ap.add_argument("--seed", type=int, default=None)
     ap.add_argument("--draw", type=int, default=None, help="draw index (with --from: the row to replay)")
@@ -483,12 +498,13 @@ def run_args(a, set_pairs: dict | None = None) -> dict:
     else:
         if a.cell is not None:
             raise UsageError("--cell is for --from DIR (a replay)")
-        view = cell_view(a.config or "hedral", a.controller or "smc", a.maneuver or "m3",
-                         20.0 if a.duration is None else a.duration, 1e-3 if a.dt is None else a.dt, a.control_dt,
-                         5.0 if a.eval_start is None else a.eval_start,
-                         dict(_key_value(p, "--param") for p in a.param), dict(_key_value(g, "--gain") for g in a.gain),
-                         [perturbation_arg(p) for p in a.perturbation], 1.0 if a.kappa is None else a.kappa,
-                         a.seed or 0, dtype="float64" if a.float64 else "float32")
+        given = dict(config=a.config, controller=a.controller, maneuver=a.maneuver, duration=a.duration, dt=a.dt,
+                     control_dt=a.control_dt, eval_start=a.eval_start, kappa=a.kappa, seed=a.seed)
+        view = cell_view(**{k: v for k, v in given.items() if v is not None},
+                         params=dict(_key_value(p, "--param") for p in a.param),
+                         gains=dict(_key_value(g, "--gain") for g in a.gain),
+                         perturbations_spec=[perturbation_arg(p) for p in a.perturbation],
+                         dtype="float64" if a.float64 else D.DTYPE)
         from .api import apply_overrides
 
         cell = check_view(apply_overrides(view, set_pairs or {}))

@@ -17,6 +17,8 @@ import math
 import numpy as np
 from scipy import stats as _st
 
+from . import defaults as D
+
 
 def order_ci_indices(n: int, q: float, level: float = 0.95) -> tuple[int | None, int | None]:
     """1-based order indices (l, u) with P(X_(l) <= xi_q <= X_(u)) >= level (equal tails).
@@ -66,14 +68,14 @@ def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
     return lo, hi
 
 
-def certificate_eps(n: int, beta: float = 1e-6) -> float:
+def certificate_eps(n: int, beta: float = D.BISECT["beta"]) -> float:
     """The smallest eps with N >= ln(1/beta) / ln(1/(1 - eps)): eps = 1 - beta^(1/N)."""
     if n < 1 or not 0 < beta < 1:
         raise ValueError(f"certificate_eps: need n >= 1 and 0 < beta < 1; got n={n}, beta={beta}")
     return float(-math.expm1(math.log(beta) / n))
 
 
-def certificate_n(eps: float, beta: float = 1e-6) -> int:
+def certificate_n(eps: float, beta: float = D.BISECT["beta"]) -> int:
     """Draws needed for the certificate: N = ceil(ln(1/beta) / ln(1/(1 - eps)))."""
     if not 0 < eps < 1 or not 0 < beta < 1:
         raise ValueError(f"certificate_n: need 0 < eps < 1 and 0 < beta < 1; got eps={eps}, beta={beta}")

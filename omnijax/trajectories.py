@@ -84,7 +84,14 @@ MANEUVERS = {
     "m4": helix,
 }
 
-_BUILDERS = {"sinusoid": sinusoid, "hover": hover, "helix": helix}
+BUILDERS = {"sinusoid": sinusoid, "hover": hover, "helix": helix}
+
+
+def maneuver_key(name: str) -> str:
+    """The canonical key of a named maneuver ('Maneuver 3', 'maneuver_3' -> 'm3'), or the name
+    unchanged when it names none."""
+    key = name.strip().lower().replace("maneuver", "m").replace("_", "").replace(" ", "")
+    return key if key in MANEUVERS else name
 
 
 def get_maneuver(spec) -> Trajectory:
@@ -92,18 +99,18 @@ def get_maneuver(spec) -> Trajectory:
     if isinstance(spec, Trajectory):
         return spec
     if isinstance(spec, str):
-        key = spec.strip().lower().replace("maneuver", "m").replace("_", "").replace(" ", "")
+        key = maneuver_key(spec)
         if key not in MANEUVERS:
             raise ValueError(f"unknown maneuver {spec!r}; expected one of {sorted(MANEUVERS)} or a dict with kind "
-                             f"in {sorted(_BUILDERS)}")
+                             f"in {sorted(BUILDERS)}")
         return MANEUVERS[key]()
     if isinstance(spec, dict):
         kind = spec.get("kind")
-        if kind not in _BUILDERS:
-            raise ValueError(f"unknown maneuver kind {kind!r}; expected one of {sorted(_BUILDERS)}")
+        if kind not in BUILDERS:
+            raise ValueError(f"unknown maneuver kind {kind!r}; expected one of {sorted(BUILDERS)}")
         args = {k: v for k, v in spec.items() if k != "kind"}
         try:
-            return _BUILDERS[kind](**args)
+            return BUILDERS[kind](**args)
         except TypeError as err:
             raise ValueError(f"maneuver {kind!r}: {err}") from None
     raise ValueError(f"a maneuver is a name or a mapping, got {type(spec).__name__}")

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from omnijax import configs, control, plant, rollout, simulate as S
+from omnijax import configs, control, plant, setup, simulate as S
 from omnijax.control import allocation, bounded
 from omnijax.params import default_params
 from omnijax.sweep.schema import SweepError
@@ -26,7 +26,7 @@ def _fly(config, maneuver, alloc, duration, controller="smc", perturbations=None
 def _setup(name, dtype=jnp.float64, angle_max_deg=90.0, du=None):
     cfg = configs.get_config(name)
     p = default_params(dtype)
-    lim = rollout.default_limits(cfg, angle_max_deg=angle_max_deg, dtype=dtype)
+    lim = setup.default_limits(cfg, angle_max_deg=angle_max_deg, dtype=dtype)
     model = control.control_model(cfg, p, control.make_gains("smc", dtype=dtype), lim, du)
     return cfg, p, lim, model
 
@@ -89,7 +89,7 @@ def test_bounded_equals_min_norm_where_no_bound_is_active(config):
     for man in ("m1", "m2", "m3", "m4"):
         a = _fly(config, man, "min_norm", 2.0, dt=2e-3)
         b = _fly(config, man, "bounded", 2.0, dt=2e-3)
-        lo, hi = (np.asarray(x) for x in rollout.default_limits(configs.get_config(config)))
+        lo, hi = (np.asarray(x) for x in setup.default_limits(configs.get_config(config)))
         active = np.any((a.u < lo) | (a.u > hi), axis=1)
         n = int(np.argmax(active)) if active.any() else len(a.u)
         assert n > 0, f"{config} {man}: a bound is active from the start"
@@ -185,19 +185,19 @@ def test_servo_commands_take_the_shortest_path():
     """With a +-200 deg servo range, an axis that crosses gamma = 180 deg is commanded at 182 deg
     (2 deg on from 178 deg), not at -178 deg (356 deg the long way)."""
     cfg = configs.get_config("tilt_hedral")
-    lo, hi = rollout.default_limits(cfg, angle_max_deg=200.0, dtype=jnp.float64)
+    lo, hi = setup.default_limits(cfg, angle_max_deg=200.0, dtype=jnp.float64)
     u_prev = jnp.asarray([600.0] * 4 + [0.0] * 4 + [math.radians(178.0)] + [0.0] * 3)
     u = u_prev.at[8].set(math.radians(-178.0))  # what atan2 returns for 182 deg
     out = bounded.shortest_path(cfg, u, u_prev, lo, hi)
     assert math.degrees(float(out[8])) == pytest.approx(182.0)
-    lo90, hi90 = rollout.default_limits(cfg, dtype=jnp.float64)  # +-90 deg: 182 deg is out of range, unchanged
+    lo90, hi90 = setup.default_limits(cfg, dtype=jnp.float64)  # +-90 deg: 182 deg is out of range, unchanged
     assert float(bounded.shortest_path(cfg, u, u_prev, lo90, hi90)[8]) == pytest.approx(float(u[8]))
 
 
 def test_allocation_option_is_validated():
     with pytest.raises(ValueError, match="unknown allocation 'qp'.*min_norm"):
-        rollout.make_sim("hedral", "smc", 1.0, allocation="qp")
-    assert rollout.make_sim("hedral", "pid", 1.0, allocation="bounded-rate").allocation == "bounded_rate"
+        setup.make_sim("hedral", "smc", 1.0, allocation="qp", eval_start=0.0)
+    assert setup.make_sim("hedral", "pid", 1.0, allocation="bounded-rate", eval_start=0.0).allocation == "bounded_rate"
     view = S.cell_view("hedral", "smc", "m1", duration=1.0)
     view["sim"]["allocation"] = "qp"
     with pytest.raises(SweepError, match="sim.allocation"):

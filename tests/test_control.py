@@ -4,7 +4,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from omnijax import configs, control, metrics, plant, rollout, runner, trajectories
+from omnijax import configs, control, metrics, plant, rollout, runner, setup, trajectories
 from omnijax.control import allocation
 from omnijax.params import default_params
 
@@ -17,9 +17,9 @@ FULL = ("hedral", "tilt", "tilt_hedral")
 @pytest.mark.parametrize("name", FULL)
 def test_tracking_without_uncertainty(name, controller, pos_tol, att_tol):
     """RMS errors after a 5 s transient, for maneuvers 1-4 (10 s horizon, float32 as in production)."""
-    sim = rollout.make_sim(name, controller, duration=10.0, dt=1e-3, eval_start=5.0)
+    sim = setup.make_sim(name, controller, duration=10.0, dt=1e-3, eval_start=5.0)
     for m in ("m1", "m2", "m3", "m4"):
-        res = runner.run_draws(sim, runner.make_cell(sim, m), 0, np.arange(2), chunk=2)
+        res = runner.run_draws(sim, setup.make_inputs(sim, m), 0, np.arange(2), chunk=2)
         assert res["status"][0] == metrics.OK, (name, controller, m)
         assert res["rms_pos"][0] < pos_tol, (name, controller, m, res["rms_pos"][0])
         assert res["rms_att_deg"][0] < att_tol, (name, controller, m, res["rms_att_deg"][0])
@@ -28,7 +28,7 @@ def test_tracking_without_uncertainty(name, controller, pos_tol, att_tol):
 @pytest.mark.parametrize("controller", ["smc", "pid"])
 def test_half_tilt_is_refused(controller):
     with pytest.raises(ValueError, match=r"'half_tilt' is under-actuated: rank\(G_b\) = 5"):
-        rollout.make_sim("half_tilt", controller, duration=1.0)
+        setup.make_sim("half_tilt", controller, duration=1.0, eval_start=0.0)
     with pytest.raises(ValueError, match="under-actuated"):
         control.make_controller(controller, "half_tilt")
 
@@ -66,10 +66,10 @@ def test_allocation_keeps_float32_precision():
 
 
 def test_hover_npcf_is_one():
-    sim = rollout.make_sim("hedral", "smc", duration=5.0, dt=1e-3)
+    sim = setup.make_sim("hedral", "smc", duration=5.0, dt=1e-3, eval_start=0.0)
     for ctrl in ("smc", "pid"):
-        sim = rollout.make_sim("hedral", ctrl, duration=5.0, dt=1e-3)
-        res = runner.run_draws(sim, runner.make_cell(sim, {"kind": "hover"}, dtype=F64), 0, np.arange(2), chunk=2)
+        sim = setup.make_sim("hedral", ctrl, duration=5.0, dt=1e-3, eval_start=0.0)
+        res = runner.run_draws(sim, setup.make_inputs(sim, {"kind": "hover"}, dtype=F64), 0, np.arange(2), chunk=2)
         assert abs(res["npcf"][0] - 1.0) < 1e-6
 
 
@@ -103,20 +103,20 @@ def test_maneuver_4_geometry():
 
 
 def test_control_rate_zero_order_hold():
-    sim = rollout.make_sim("hedral", "smc", duration=10.0, dt=1e-3, control_dt=2e-3, eval_start=5.0)
+    sim = setup.make_sim("hedral", "smc", duration=10.0, dt=1e-3, control_dt=2e-3, eval_start=5.0)
     assert sim.n_sub == 2 and sim.n_steps == 5000
-    res = runner.run_draws(sim, runner.make_cell(sim, "m3"), 0, np.arange(2), chunk=2)
+    res = runner.run_draws(sim, setup.make_inputs(sim, "m3"), 0, np.arange(2), chunk=2)
     assert res["status"][0] == metrics.OK and res["rms_pos"][0] < 1e-3
 
 
 def test_saturation_fraction_reported():
     """1.5 s: with these bounds the draw diverges at 1.98 s, and a failed draw reports no
     whole-flight fraction (NaN)."""
-    sim = rollout.make_sim("hedral", "smc", duration=1.5, dt=1e-3)
-    res = runner.run_draws(sim, runner.make_cell(sim, "m3", omega_max=650.0, angle_max_deg=5.0), 0, np.arange(2),
+    sim = setup.make_sim("hedral", "smc", duration=1.5, dt=1e-3, eval_start=0.0)
+    res = runner.run_draws(sim, setup.make_inputs(sim, "m3", omega_max=650.0, angle_max_deg=5.0), 0, np.arange(2),
                            chunk=2)
     assert res["status"][0] == metrics.OK and res["sat_omega_frac"][0] > 0.1 and res["sat_angle_frac"][0] > 0.1
-    free = runner.run_draws(sim, runner.make_cell(sim, "m3"), 0, np.arange(2), chunk=2)
+    free = runner.run_draws(sim, setup.make_inputs(sim, "m3"), 0, np.arange(2), chunk=2)
     assert free["sat_omega_frac"][0] == 0.0 and free["sat_angle_frac"][0] == 0.0
 
 
@@ -124,7 +124,7 @@ def test_bad_input_messages():
     with pytest.raises(ValueError, match="unknown maneuver 'm9'"):
         trajectories.get_maneuver("m9")
     with pytest.raises(ValueError, match="unknown controller 'lqr'"):
-        rollout.make_sim("hedral", "lqr", duration=1.0)
+        setup.make_sim("hedral", "lqr", duration=1.0, eval_start=0.0)
     with pytest.raises(ValueError, match="smc gain 'lam' must be positive"):
         control.make_gains("smc", {"lam": [1, 1, 1, 0, 1, 1]})
     with pytest.raises(ValueError, match="pid gain 'kP' must be positive"):
@@ -132,7 +132,7 @@ def test_bad_input_messages():
     with pytest.raises(ValueError, match="smc gain 'k' must be non-negative"):
         control.make_gains("smc", {"k": -2.0})
     with pytest.raises(ValueError, match="whole multiple of the plant step"):
-        rollout.make_sim("hedral", "smc", duration=1.0, dt=1e-3, control_dt=1.5e-3)
+        setup.make_sim("hedral", "smc", duration=1.0, dt=1e-3, control_dt=1.5e-3, eval_start=0.0)
     with pytest.raises(ValueError, match="unknown smc gain"):
         control.make_gains("smc", {"kP": 1.0})
 
@@ -143,7 +143,7 @@ def test_external_controller_api_matches_rollout():
     ref = trajectories.reference_fn("m3")
     x0 = jnp.concatenate([ref(0.0)[0], ref(0.0)[1]])  # the rollout starts on the reference (sim.initial)
     _, u = ctrl.step(ctrl.init(), x0, ref(0.0))
-    sim = rollout.make_sim("tilt", "smc", duration=0.002, dt=1e-3, record=True)
-    cell = runner.make_cell(sim, "m3", dtype=F64)
+    sim = setup.make_sim("tilt", "smc", duration=0.002, dt=1e-3, record=True, eval_start=0.0)
+    cell = setup.make_inputs(sim, "m3", dtype=F64)
     _, _, series = jax.jit(rollout.rollout, static_argnums=0)(sim, cell, 1.0, jax.random.PRNGKey(0))
     np.testing.assert_allclose(series[3][0], u, rtol=1e-12)

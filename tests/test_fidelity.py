@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from omnijax import actuators, configs, engine, frames, metrics, perturbations, plant, rollout, runner, turbulence
+from omnijax import actuators, configs, engine, frames, metrics, perturbations, plant, runner, setup, turbulence
 from omnijax.integrate import rk4_step_inputs
 from omnijax.params import default_params
 
@@ -119,8 +119,8 @@ def test_lag_closed_form_matches_a_fine_integration(tau, rate):
 
 
 def _tilt_m3(dt, pert, duration=5.0, quantity="rms_att_deg", kappa=1.0):
-    sim = rollout.make_sim("tilt", "smc", duration=duration, dt=dt, control_dt=1e-3, eval_start=0.0)
-    cell = runner.make_cell(sim, "m3", perturbations_spec=pert, dtype=F64)
+    sim = setup.make_sim("tilt", "smc", duration=duration, dt=dt, control_dt=1e-3, eval_start=0.0)
+    cell = setup.make_inputs(sim, "m3", perturbations_spec=pert, dtype=F64)
     return float(runner.run_draws(sim, cell, 0, np.arange(1), chunk=1, kappa=kappa)[quantity][0])
 
 
@@ -148,18 +148,18 @@ def test_bldc_lag_shorter_than_the_step_has_its_size():
 
 def test_float32_long_hover_npcf_is_one():
     """125.664 s level hover in float32: NPCF = 1 within 1e-5 (a naive float32 sum gave 0.99886)."""
-    sim = rollout.make_sim("hedral", "smc", duration=125.664, dt=1e-3, eval_start=5.0)
-    cell = runner.make_cell(sim, {"kind": "hover", "position": [0, 0, 2]}, dtype=jnp.float32)
+    sim = setup.make_sim("hedral", "smc", duration=125.664, dt=1e-3, eval_start=5.0)
+    cell = setup.make_inputs(sim, {"kind": "hover", "position": [0, 0, 2]}, dtype=jnp.float32)
     res = runner.run_draws(sim, cell, 0, np.arange(1), chunk=1)
     assert abs(float(res["npcf"][0]) - 1.0) < 1e-5
 
 
 @pytest.mark.slow
 def test_float32_and_float64_power_agree_over_a_long_flight():
-    sim = rollout.make_sim("tilt_hedral", "smc", duration=125.664, dt=1e-3, eval_start=5.0)
+    sim = setup.make_sim("tilt_hedral", "smc", duration=125.664, dt=1e-3, eval_start=5.0)
     out = {}
     for f in (jnp.float32, F64):
-        cell = runner.make_cell(sim, "m3", params={"e": 0.05}, dtype=f)
+        cell = setup.make_inputs(sim, "m3", params={"e": 0.05}, dtype=f)
         out[f] = runner.run_draws(sim, cell, 0, np.arange(1), chunk=1)
     assert float(out[jnp.float32]["npcf"][0]) == pytest.approx(float(out[F64]["npcf"][0]), rel=1e-5)
 
@@ -186,8 +186,8 @@ def test_failed_rows_have_no_whole_flight_metric():
 
 def _run(config, pert, maneuver="m3", duration=6.0, draws=4, kappa=1.0, controller="smc", eval_start=4.0, **kw):
     """One shared Sim for most tests below (6 s, evaluation from 4 s, 4 draws): one compilation."""
-    sim = rollout.make_sim(config, controller, duration=duration, dt=1e-3, eval_start=eval_start, **kw)
-    cell = runner.make_cell(sim, maneuver, perturbations_spec=pert, dtype=F64)
+    sim = setup.make_sim(config, controller, duration=duration, dt=1e-3, eval_start=eval_start, **kw)
+    cell = setup.make_inputs(sim, maneuver, perturbations_spec=pert, dtype=F64)
     return runner.run_draws(sim, cell, 0, np.arange(draws), chunk=draws, kappa=kappa)
 
 
@@ -251,9 +251,9 @@ def rollout_gains():
 
 
 def test_dryden_gusts_reach_the_plant_with_their_intensity():
-    sim = rollout.make_sim("hedral", "smc", duration=600.0, dt=1e-3)
+    sim = setup.make_sim("hedral", "smc", duration=600.0, dt=1e-3, eval_start=0.0)
     spec = [{"kind": "dryden_turbulence", "intensity": "moderate", "airspeed": 10.0, "drag": 0.3}]
-    lim = rollout.default_limits(sim.cfg, dtype=F64)
+    lim = setup.default_limits(sim.cfg, dtype=F64)
     d, _ = perturbations.sample(perturbations.build(spec, F64), default_params(F64), lim, perturbations.draw_key(0, 0),
                                 8, sim.dt, sim.n_dist, sim.dt * sim.dist_every)
     su, sv, sw, *_ = turbulence.scales(turbulence.INTENSITY_W20["moderate"], 10.0)
@@ -290,10 +290,10 @@ def test_pid_anti_windup_keeps_the_rotors_off_their_limit():
     half, and tracks no worse (the integral no longer charges while the rotors cannot respond)."""
     climb = {"kind": "sinusoid", "amplitude": [0, 0, 4.0, 0, 0, 0], "omega": [0, 0, 0.7, 0, 0, 0],
              "offset": [0, 0, 5, 0, 0, 0]}
-    sim = rollout.make_sim("tilt_hedral", "pid", duration=12.0, dt=1e-3, eval_start=0.0)
+    sim = setup.make_sim("tilt_hedral", "pid", duration=12.0, dt=1e-3, eval_start=0.0)
     out = {}
     for aw in (0.0, 1.0):
-        cell = runner.make_cell(sim, climb, gains={"anti_windup": aw, "kI": [30, 30, 30, 4, 4, 6]}, omega_max=700.0,
+        cell = setup.make_inputs(sim, climb, gains={"anti_windup": aw, "kI": [30, 30, 30, 4, 4, 6]}, omega_max=700.0,
                                 dtype=F64)
         out[aw] = runner.run_draws(sim, cell, 0, np.arange(2), chunk=2)
     assert out[0.0]["sat_omega_frac"][0] > 0.03  # the rotors do saturate without it

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from paper_matrices import paper_Gb
 
-from omnijax import configs, frames, plant, rollout, runner
+from omnijax import configs, frames, plant, runner, setup
 from omnijax.control import allocation
 from omnijax.integrate import rk4_step
 from omnijax.params import default_params, hover_speed
@@ -162,8 +162,8 @@ def test_bad_input_messages():
 
 
 def test_singular_attitude_is_a_status():
-    sim = rollout.make_sim("hedral", "smc", duration=0.2, dt=1e-3)
-    cell = runner.make_cell(sim, {"kind": "hover", "position": [0, 0, 2], "attitude_deg": [0, 90, 0]}, dtype=F64)
+    sim = setup.make_sim("hedral", "smc", duration=0.2, dt=1e-3, eval_start=0.0)
+    cell = setup.make_inputs(sim, {"kind": "hover", "position": [0, 0, 2], "attitude_deg": [0, 90, 0]}, dtype=F64)
     res = runner.run_draws(sim, cell, 0, np.arange(2), chunk=2)
     assert list(res["status"]) == [2, 2]  # singular_attitude
     for k in ("rms_pos", "npcf", "pcf", "max_att_deg"):  # no whole-flight metric for a failed draw

@@ -4,7 +4,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from omnijax import engine, metrics, perturbations, rollout, runner
+from omnijax import engine, metrics, perturbations, rollout, runner, setup
 from omnijax.params import default_params
 
 F64 = jnp.float64
@@ -12,7 +12,7 @@ ALL = list(perturbations.NAMES)
 
 
 def short(record=False, duration=0.4):
-    return rollout.make_sim("hedral", "smc", duration=duration, dt=1e-3, eval_start=0.1, record=record)
+    return setup.make_sim("hedral", "smc", duration=duration, dt=1e-3, eval_start=0.1, record=record)
 
 
 def frame(res):
@@ -38,7 +38,7 @@ def test_same_rows_across_chunk_sizes(dtype, rtol):
     sim = short()
     draws = np.arange(5, 25)
     for spec, compare in ((ALL, False), (CALM, True)):
-        cell = runner.make_cell(sim, "m3", perturbations_spec=spec, dtype=dtype)
+        cell = setup.make_inputs(sim, "m3", perturbations_spec=spec, dtype=dtype)
         runs = [frame(runner.run_draws(sim, cell, 7, draws, chunk=c)) for c in (1, 7, 1024)]
         for r in runs[1:]:
             for k in SAMPLED:
@@ -54,7 +54,7 @@ def test_same_rows_on_one_and_two_devices():
     rows agree to 1e-5 relative (observed: identical)."""
     assert len(jax.local_devices()) >= 2
     sim = short()
-    cell = runner.make_cell(sim, "m3", perturbations_spec=ALL)
+    cell = setup.make_inputs(sim, "m3", perturbations_spec=ALL)
     draws = np.arange(12)
     one = runner.run_draws(sim, cell, 3, draws, chunk=4, devices=jax.local_devices()[:1])
     two = runner.run_draws(sim, cell, 3, draws, chunk=4, devices=jax.local_devices()[:2])
@@ -64,7 +64,7 @@ def test_same_rows_on_one_and_two_devices():
 
 def test_seed_changes_random_draws_only():
     sim = short()
-    cell = runner.make_cell(sim, "m3", perturbations_spec=["mass", "bldc_error"])
+    cell = setup.make_inputs(sim, "m3", perturbations_spec=["mass", "bldc_error"])
     a = runner.run_draws(sim, cell, 1, np.arange(4), chunk=4)
     b = runner.run_draws(sim, cell, 2, np.arange(4), chunk=4)
     assert np.all(a["m_plant"] == b["m_plant"])  # fixed magnitude
@@ -101,7 +101,7 @@ def flat_draw(d):
 @pytest.mark.parametrize("kind", ALL)
 def test_each_kind_changes_what_it_should(kind):
     nominal = default_params(F64)
-    lim = rollout.default_limits(rollout.make_sim("hedral", "smc", 1.0).cfg, dtype=F64)
+    lim = setup.default_limits(setup.make_sim("hedral", "smc", 1.0, eval_start=0.0).cfg, dtype=F64)
     key = perturbations.draw_key(0, 3)
     ps0 = perturbations.build([], F64)
     ps1 = perturbations.build([kind], F64)
@@ -116,7 +116,7 @@ def test_each_kind_changes_what_it_should(kind):
 
 def test_paper_magnitudes():
     nominal = default_params(F64)
-    lim = rollout.default_limits(rollout.make_sim("hedral", "smc", 1.0).cfg, dtype=F64)
+    lim = setup.default_limits(setup.make_sim("hedral", "smc", 1.0, eval_start=0.0).cfg, dtype=F64)
     d, vals = perturbations.sample(perturbations.build(ALL, F64), nominal, lim, perturbations.draw_key(0, 0), 8,
                                    1e-3, 50)
     assert float(d.plant.m) == pytest.approx(1.05)
@@ -130,11 +130,11 @@ def test_paper_magnitudes():
 
 
 def test_random_disturbance_range_mean_and_rate():
-    sim = rollout.make_sim("hedral", "smc", duration=20.0, dt=1e-3, disturbance_rate_hz=100.0)
+    sim = setup.make_sim("hedral", "smc", duration=20.0, dt=1e-3, disturbance_rate_hz=100.0, eval_start=0.0)
     assert sim.dist_every == 10 and sim.n_dist == 2000
     nominal = default_params(F64)
     ps = perturbations.build([{"kind": "random_disturbance", "direction": "axes"}], F64)
-    d, _ = perturbations.sample(ps, nominal, rollout.default_limits(sim.cfg, dtype=F64), perturbations.draw_key(0, 1),
+    d, _ = perturbations.sample(ps, nominal, setup.default_limits(sim.cfg, dtype=F64), perturbations.draw_key(0, 1),
                                 8, sim.dt, sim.n_dist)
     assert np.all(np.asarray(d.a_seq)[:, 2] == 0)
     xi = np.asarray(d.a_seq)[:, :2] / 9.81
@@ -153,7 +153,7 @@ def test_random_disturbance_range_mean_and_rate():
 
 def test_diverged_draw_is_flagged_and_others_untouched():
     sim = short(duration=1.0)
-    cell = runner.make_cell(sim, "m3", perturbations_spec=["bldc_error"])
+    cell = setup.make_inputs(sim, "m3", perturbations_spec=["bldc_error"])
     draws = np.arange(6)
     good = runner.run_draws(sim, cell, 0, draws, kappa=10.0, chunk=6)  # at kappa = 1 BLDC errors diverge
     kap = np.full(6, 10.0)
@@ -171,11 +171,11 @@ def test_diverged_draw_is_flagged_and_others_untouched():
 
 def test_no_recompilation_across_chunks_and_cells(max_traces):
     sim = short()
-    cell = runner.make_cell(sim, "m3", perturbations_spec=["mass"])
+    cell = setup.make_inputs(sim, "m3", perturbations_spec=["mass"])
     max_traces(1)  # chex raises on a second trace
     runner.run_draws(sim, cell, 0, np.arange(8), chunk=4)
     runner.run_draws(sim, cell, 0, np.arange(8, 20), chunk=4)  # three more chunks, the last padded
-    other = runner.make_cell(sim, "m1", params={"m": 1.2}, perturbations_spec=ALL)  # other traced inputs
+    other = setup.make_inputs(sim, "m1", params={"m": 1.2}, perturbations_spec=ALL)  # other traced inputs
     runner.run_draws(sim, other, 5, np.arange(4), chunk=4)
     with pytest.raises(AssertionError, match="traced"):  # the check can fail: a new batch shape retraces
         runner.run_draws(sim, other, 5, np.arange(6), chunk=6)

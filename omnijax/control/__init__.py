@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import configs
+from .. import configs, defaults as D
 from ..params import Params, default_params
 from . import allocation, bounded, pid, smc
 from .bounded import ALLOCATIONS as ALLOCATIONS, get_allocation as get_allocation
@@ -107,7 +107,7 @@ def step(cfg, kind: str, model: ControlModel, cstate, x, ref, dt_c, saturated=Fa
 class Controller:
     """A bound controller for use outside omnijax's rollout (external plants, MuJoCo)."""
 
-    def __init__(self, kind, cfg, nominal=None, gains=None, robust=True, dt_c=1e-3, allocation="min_norm",
+    def __init__(self, kind, cfg, nominal=None, gains=None, robust=True, dt_c=1e-3, allocation=D.ALLOCATION,
                  limits=None, rates=None):
         self.kind = get_controller(kind)
         self.allocation = get_allocation(allocation)
@@ -116,7 +116,7 @@ class Controller:
         nominal = default_params(jax.dtypes.canonicalize_dtype(jnp.float64)) if nominal is None else nominal
         g = gains if isinstance(gains, GAINS[self.kind]) else make_gains(self.kind, gains, nominal.m.dtype, robust)
         if self.allocation != "min_norm" and limits is None:
-            from ..rollout import default_limits
+            from ..setup import default_limits
 
             limits = default_limits(self.cfg, dtype=nominal.m.dtype)
         du = None if rates is None else jnp.asarray(rates, nominal.m.dtype) * dt_c
@@ -131,9 +131,9 @@ class Controller:
         return step(self.cfg, self.kind, self.model, cstate, x, ref, self.dt_c, saturated, self.allocation, u_prev)
 
 
-def make_controller(kind, cfg, nominal=None, gains=None, robust=True, dt_c=1e-3, allocation="min_norm",
+def make_controller(kind, cfg, nominal=None, gains=None, robust=True, dt_c=1e-3, allocation=D.ALLOCATION,
                     limits=None, rates=None) -> Controller:
     """Controller ``kind`` ('smc' or 'pid') for configuration ``cfg`` with its nominal model;
     ``allocation`` 'min_norm' (default), 'bounded' or 'bounded_rate' with ``limits`` (lo, hi) (default
-    ``rollout.default_limits``) and servo/rotor ``rates`` (nu,) per second (bounded_rate)."""
+    ``setup.default_limits``) and servo/rotor ``rates`` (nu,) per second (bounded_rate)."""
     return Controller(kind, cfg, nominal, gains, robust, dt_c, allocation, limits, rates)

@@ -20,6 +20,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .. import cell as core
 from .schema import SweepError
 
 DEVICE_FLAG = "xla_force_host_platform_device_count"
@@ -101,14 +102,12 @@ def run_part(cell: dict, start: int, stop: int, batch: int, devices=None):
     the last), so every part of a sweep has one shape and one compilation. ``attrs["devices"]``
     holds the number of devices the part was sharded over (the replay needs it)."""
     host_device_flags()
-    from .. import engine, runner
-
     draws = np.arange(start, stop, dtype=np.int64)
     n = len(draws)
     padded = np.concatenate([draws, np.repeat(draws[-1:], max(batch - n, 0))])
     with _ONE_AT_A_TIME:
-        df = engine.run_chunk(cell, padded, devices=devices, chunk=len(padded)).iloc[:n].reset_index(drop=True)
-    df.attrs["devices"] = len(runner.local_devices() if devices is None else devices)
+        df = core.run_rows(cell, padded, devices=devices, chunk=len(padded)).iloc[:n].reset_index(drop=True)
+    df.attrs["devices"] = core.device_count(devices)
     return df
 
 

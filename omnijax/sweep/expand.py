@@ -1,6 +1,6 @@
 """From a normalized sweep to cells: the grid's cartesian product, crossed with the zipped lists.
 
-Each cell is a JSON-able dict in the format of ``omnijax.engine`` (see its docstring), with a
+Each cell is a JSON-able dict, the dict form of ``omnijax.cell.Cell``, with a
 stable ``cell_id`` (``c0000``, its index in expansion order) and ``labels``: the cell's
 coordinates as table columns (cell_id, config, controller, maneuver, perturbation, one
 column per overridden parameter, gains). Expansion order: grid axes in the order of
@@ -15,6 +15,7 @@ from __future__ import annotations
 import itertools
 import json
 
+from .. import cell as core
 from .schema import AXES, AXIS_DEFAULTS, SweepError
 
 
@@ -61,14 +62,13 @@ def magnitude_label(mag) -> str:
     return _number(mag)
 
 
-def perturbation_label(specs, e_nominal: float = 0.05) -> str:
+def perturbation_label(specs, e_nominal: float | None = None) -> str:
     """'none', 'mass+inertia', or with the non-default settings of a kind in parentheses:
-    'mass(U(-0.1,0.1))+bldc_error(sign=positive)' (see the module docstring)."""
-    from .. import perturbations
-
+    'mass(U(-0.1,0.1))+bldc_error(sign=positive)' (see the module docstring); ``e_nominal`` (m):
+    the cell's eccentricity (None: the paper's)."""
     parts = []
-    for full in perturbations.normalize(specs, "perturbations", e_nominal):
-        default = perturbations.normalize([full["kind"]], "perturbations", e_nominal)[0]
+    for full in core.perturbation_set(specs, "perturbations", e_nominal):
+        default = core.perturbation_set([full["kind"]], "perturbations", e_nominal)[0]
         diff = [magnitude_label(full["magnitude"])] if full["magnitude"] != default["magnitude"] else []
         diff += [f"{k}={v if isinstance(v, str) else _number(v)}" for k, v in full.items()
                  if k not in ("kind", "magnitude") and v != default[k]]
@@ -99,13 +99,13 @@ def categories(cells_: list[dict]) -> dict[str, list[str]]:
 
 
 def cells(sweep: dict) -> list[dict]:
-    """The cell dicts of a normalized sweep, in expansion order."""
-    from ..params import PAPER
-
+    """The cell dicts of a normalized sweep (``omnijax.cell.Cell.from_dict`` reads them), in
+    expansion order."""
+    paper = core.param_values()
     coords = coordinates(sweep)
     width = max(4, len(str(len(coords) - 1)))
     param_keys = list(dict.fromkeys(k for c in coords for k in c["params"][0]))
-    scalar = {k: all(isinstance(c["params"][0].get(k, PAPER[k]), (int, float)) for c in coords) for k in param_keys}
+    scalar = {k: all(isinstance(c["params"][0].get(k, paper[k]), (int, float)) for c in coords) for k in param_keys}
     with_gains = any(c["gains"][0] for c in coords)
     out = []
     for i, c in enumerate(coords):
@@ -113,9 +113,9 @@ def cells(sweep: dict) -> list[dict]:
         cell_id = f"c{i:0{width}d}"
         labels = dict(cell_id=cell_id, config=v["config"], controller=v["controller"],
                       maneuver=maneuver_label(v["maneuver"]),
-                      perturbation=perturbation_label(v["perturbations"], v["params"].get("e", PAPER["e"])))
+                      perturbation=perturbation_label(v["perturbations"], v["params"].get("e", paper["e"])))
         for k in param_keys:
-            val = v["params"].get(k, PAPER[k])
+            val = v["params"].get(k, paper[k])
             labels[k] = float(val) if scalar[k] else json.dumps(val)
         if with_gains:
             labels["gains"] = gains_label(v["gains"])
@@ -134,11 +134,8 @@ def cells(sweep: dict) -> list[dict]:
 
 
 def check_cells(sweep: dict, source: str, cells_: list[dict] | None = None) -> dict:
-    """Build every cell with ``engine.build`` (no compilation); returns {cell_id: Sim}.
-
-    Raises SweepError naming the file, the cell and its grid coordinates."""
-    from .. import engine
-
+    """Build every cell (``omnijax.cell.check``: no compilation); returns {cell_id: its static
+    part}. Raises SweepError naming the file, the cell and its grid coordinates."""
     cells_ = cells(sweep) if cells_ is None else cells_
     coords = coordinates(sweep)
     seen, sims = {}, {}
@@ -146,7 +143,7 @@ def check_cells(sweep: dict, source: str, cells_: list[dict] | None = None) -> d
         key = json.dumps({k: v for k, v in cell.items() if k not in ("labels", "cell_id")}, sort_keys=True)
         if key not in seen:
             try:
-                seen[key] = engine.build(cell)[0]
+                seen[key] = core.check(cell)
             except (ValueError, TypeError) as err:
                 where = ", ".join(f"{path}={val!r}" for val, path in coord.values() if path)
                 raise SweepError(f"{source}: cell {cell['cell_id']} ({where}): {err}") from None

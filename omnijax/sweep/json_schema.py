@@ -12,7 +12,8 @@ detail (new sections of other modes) are accepted as mappings.
 """
 from __future__ import annotations
 
-import inspect
+from .. import cell as core
+from . import schema as sw
 
 NUMBER = {"type": "number"}
 NUMBER_OR_NULL = {"type": ["number", "null"]}
@@ -45,33 +46,24 @@ def _magnitude() -> dict:
 
 
 def _perturbation_spec() -> dict:
-    from .. import perturbations
-
+    kinds = core.perturbation_kinds()
     specs = []
-    for name, kind in perturbations.KINDS.items():
-        props = {"kind": {"const": name, "description": kind.doc}, "magnitude": _magnitude()}
-        for opt, default in kind.options.items():
-            choices = {"sign": perturbations.SIGNS}.get(opt)
-            for table_name in ("DIRECTIONS", "SERVO_ERROR_READINGS", "BLDC_ERROR_ON", "SERVO_DELAY_READINGS"):
-                table = getattr(perturbations, table_name, None)
-                if isinstance(default, str) and table and default in table and choices is None:
-                    choices = table
+    for name, (doc, unit, options) in kinds.items():
+        props = {"kind": {"const": name, "description": doc}, "magnitude": _magnitude()}
+        for opt, (default, choices) in options.items():
             numeric = isinstance(default, (int, float)) and not isinstance(default, bool)
             props[opt] = {"enum": list(choices)} if choices else (NUMBER if numeric else _value_schema(default))
-        specs.append(_obj(props, f"{name} ({kind.unit})") | {"required": ["kind"]})
-    return {"anyOf": [{"enum": list(perturbations.KINDS)}, *specs]}
+        specs.append(_obj(props, f"{name} ({unit})") | {"required": ["kind"]})
+    return {"anyOf": [{"enum": list(kinds)}, *specs]}
 
 
 def _axes() -> dict:
-    from .. import configs, trajectories
-    from ..params import Params
-
-    maneuver = {"anyOf": [{"enum": sorted(trajectories.MANEUVERS)},
-                          {"type": "object", "properties": {"kind": {"enum": ["sinusoid", "hover", "helix"]}},
+    maneuver = {"anyOf": [{"enum": core.maneuvers()},
+                          {"type": "object", "properties": {"kind": {"enum": core.maneuver_kinds()}},
                            "required": ["kind"], "additionalProperties": True}]}
     params = _obj({k: {"anyOf": [NUMBER, {"type": "array", "items": NUMBER, "minItems": 3, "maxItems": 3}]}
-                   for k in Params._fields}, "overrides of the physical parameters (SI units)")
-    values = {"config": {"enum": sorted(configs.CONFIGS)}, "controller": {"enum": ["smc", "pid"]},
+                   for k in core.param_names()}, "overrides of the physical parameters (SI units)")
+    values = {"config": {"enum": core.configurations()}, "controller": {"enum": core.controllers()},
               "maneuver": maneuver, "params": params,
               "gains": {"type": "object", "additionalProperties": {"anyOf": [NUMBER, {"type": "array"}]}},
               "kappa": {"type": "number", "minimum": 0}}
@@ -84,33 +76,18 @@ def _axes() -> dict:
 
 def schema() -> dict:
     """The JSON Schema (draft 2020-12) of a sweep file."""
-    from .. import engine, rollout
-    from . import schema as sw
-
-    sim = {k: _value_schema(v) for k, v in engine.SIM_DEFAULTS.items()}
-    sim["dtype"] = {"enum": ["float32", "float64"], "default": "float32"}
-    if "initial" in sim:
-        sim["initial"] = {"enum": ["reference", "rest"], "default": engine.SIM_DEFAULTS["initial"]}
-    if "allocation" in sim:
-        from ..control.bounded import ALLOCATIONS
-
-        sim["allocation"] = {"enum": list(ALLOCATIONS), "default": engine.SIM_DEFAULTS["allocation"],
-                             "description": "min_norm: the paper's G_b^+ w; bounded: within the actuator ranges; "
-                                            "bounded_rate: also within the rate limits over one control period"}
+    sim = {k: _value_schema(v) for k, v in core.SIM.items()}
+    sim["dtype"] = {"enum": list(core.dtypes()), "default": core.SIM["dtype"]}
+    sim["initial"] = {"enum": list(core.initial_states()), "default": core.SIM["initial"]}
+    sim["allocation"] = {"enum": list(core.allocations()), "default": core.SIM["allocation"],
+                         "description": "min_norm: the paper's G_b^+ w; bounded: within the actuator ranges; "
+                                        "bounded_rate: also within the rate limits over one control period"}
     sim["control_dt"] = {"type": "number", "exclusiveMinimum": 0, "description": "s, a whole multiple of dt"}
-    crit = {k: {"type": "number", "exclusiveMinimum": 0, "default": p.default}
-            for k, p in inspect.signature(rollout.default_criteria).parameters.items() if k != "dtype"}
-    limits = {k: NUMBER_OR_NULL | {"default": v} for k, v in engine.LIMIT_DEFAULTS.items()}
-    try:
-        from .. import bisect
-
-        pass_props = {k: NUMBER_OR_NULL for k in bisect.PassCriterion.__dataclass_fields__}
-        search = getattr(bisect, "SEARCH_DEFAULTS", None) or {}
-        bisect_props = {k: _value_schema(v) for k, v in search.items()}
-        if "reading" in bisect_props and hasattr(bisect, "READINGS"):
-            bisect_props["reading"] = {"enum": list(bisect.READINGS), "default": search["reading"]}
-    except ImportError:
-        pass_props, bisect_props = {}, {}
+    crit = {k: {"type": "number", "exclusiveMinimum": 0, "default": v} for k, v in core.CRITERIA.items()}
+    limits = {k: NUMBER_OR_NULL | {"default": v} for k, v in core.LIMITS.items()}
+    pass_props = {k: NUMBER_OR_NULL for k in core.PASS}
+    bisect_props = {k: _value_schema(v) for k, v in core.BISECT.items()}
+    bisect_props["reading"] = {"enum": list(core.readings()), "default": core.BISECT["reading"]}
     axes = _axes()
     grid = _obj(axes, "crossed axes: every combination is a cell") | {"required": ["config"]}
     props = {

@@ -10,15 +10,16 @@ documented in ``sweeps/README.md``.
 from __future__ import annotations
 
 import difflib
-import inspect
 import math
 import re
 
 import yaml
 
+from .. import cell as core
+
 AXES = ("config", "controller", "maneuver", "params", "perturbations", "gains", "kappa")
-AXIS_DEFAULTS = dict(controller="smc", maneuver="m3", params={}, perturbations=[], gains={}, kappa=1.0)
-MODES = ("simulate", "bisect", "sensitivity")
+AXIS_DEFAULTS = core.AXES
+MODES = core.MODES
 TABLES = ("metrics", "npcf", "uif", "sensitivity")
 NAME_RE = re.compile(r"^[A-Za-z0-9_-]+$")
 # PyYAML (YAML 1.1) reads 1e-3 as a string; such strings are taken as numbers.
@@ -115,13 +116,6 @@ def load(path) -> dict:
     return check(read(path), str(path))
 
 
-def _defaults():
-    from .. import engine, rollout
-
-    crit = {k: p.default for k, p in inspect.signature(rollout.default_criteria).parameters.items() if k != "dtype"}
-    return dict(engine.SIM_DEFAULTS), dict(engine.LIMIT_DEFAULTS), crit
-
-
 def _section(source, raw, key, defaults, check_value):
     """A flat mapping of numbers, defaults filled; ``check_value(path, key, value)`` checks one."""
     given = _mapping(source, key, raw.get(key) or {}, list(defaults))
@@ -131,16 +125,14 @@ def _section(source, raw, key, defaults, check_value):
 def _check_sim(source, raw, sim_defaults):
     def value(path, key, v):
         if key == "dtype":
-            return _choice(source, path, v, ("float32", "float64"))
+            return _choice(source, path, v, core.dtypes())
         if key == "initial":
-            return _choice(source, path, v, ("reference", "rest"))
+            return _choice(source, path, v, core.initial_states())
         if key == "allocation":
-            from ..control.bounded import ALLOCATIONS
-
-            return _choice(source, path, v, ALLOCATIONS)
+            return _choice(source, path, v, core.allocations())
         return _number(source, path, v, lo=0, strict=key != "eval_start")
 
-    sim = _section(source, raw, "sim", {**sim_defaults, "control_dt": None}, value)
+    sim = _section(source, raw, "sim", sim_defaults, value)
     if sim["control_dt"] is None:  # default: one control update per plant step
         sim["control_dt"] = sim["dt"]
     return sim
@@ -170,34 +162,25 @@ def _check_axis_values(source, path, axis, values):
 
 def _axis_value(source, w, axis, v):
     """One value of an axis, checked by the core's own lookups, in canonical form."""
-    from .. import configs, control, perturbations, trajectories
-    from ..params import default_params
-
     if axis in ("config", "controller") and not isinstance(v, str):
         _fail(source, w, f"expected a {'configuration' if axis == 'config' else 'controller'} name, "
                          f"got {_kind(v)} {v!r}")
     if axis == "config":
-        return configs.get_config(v).name
+        return core.configuration(v)
     if axis == "controller":
-        return control.get_controller(v)
+        return core.controller(v)
     if axis == "maneuver":
         if not isinstance(v, (str, dict)):
             _fail(source, w, f"expected a maneuver name or a mapping with 'kind', got {_kind(v)} {v!r}")
-        trajectories.get_maneuver(v)
-        if isinstance(v, str):
-            key = v.strip().lower().replace("maneuver", "m").replace("_", "").replace(" ", "")
-            return key if key in trajectories.MANEUVERS else v
-        return v
+        return core.maneuver(v)
     if axis in ("params", "gains"):
         _mapping(source, w, v)
-        if axis == "params":
-            default_params(**v)
-        return v
+        return core.params(v) if axis == "params" else v
     if axis == "perturbations":
         if not isinstance(v, list):
             _fail(source, w, f"expected a perturbation set: a list of perturbation specs ([] for nominal), "
                              f"got {_kind(v)} {v!r}")
-        perturbations.normalize(v, w)
+        core.perturbation_set(v, w)
         return v
     return _number(source, w, v, lo=0)  # kappa
 
@@ -209,12 +192,10 @@ def _check_axes(source, raw, key):
 
 
 def _check_pass(source, raw):
-    """The pass criterion of bisect and sensitivity modes, with omnijax.bisect's defaults filled."""
-    from .. import bisect
-
+    """The pass criterion of bisect and sensitivity modes, with its defaults filled."""
     crit = _mapping(source, "pass", raw.get("pass") or {})
     try:
-        return bisect.PassCriterion.from_dict(crit).as_dict()
+        return core.pass_criterion(crit)
     except (ValueError, TypeError) as err:
         _fail(source, "" if str(err).startswith("pass") else "pass", str(err))
 
@@ -226,18 +207,16 @@ BISECT = dict(kappa_o=(0, True, False), kappa_hi=(0, True, False), iterations=(1
 def _check_bisect(source, raw):
     """bisect: the designed gain kappa_o, the bracket's top, the search's resolution, the vector
     reading, the criterion-sensitivity subset, the held-out batch and beta; defaults filled."""
-    from .. import bisect
-
     given = raw.get("bisect") or {}
     if isinstance(given, dict) and "kappa_lo" in given:
         _fail(source, "bisect.kappa_lo", "replaced by bisect.kappa_o, the designed gain scale (default 1): the "
                                          "search starts there, so UIF = kappa*_n / kappa_o >= 1")
-    b = _mapping(source, "bisect", given, list(bisect.SEARCH_DEFAULTS))
+    b = _mapping(source, "bisect", given, list(core.BISECT))
     out = {}
     for k, v in b.items():
         path = f"bisect.{k}"
         if k == "reading":
-            out[k] = _choice(source, path, v, bisect.READINGS)
+            out[k] = _choice(source, path, v, core.readings())
         elif k == "holdout":
             if not isinstance(v, bool):
                 _fail(source, path, f"expected true or false, got {_kind(v)} {v!r}")
@@ -248,7 +227,7 @@ def _check_bisect(source, raw):
                 _fail(source, path, f"expected a number in (0, 1), got {v!r}")
         else:
             out[k] = _number(source, path, v, lo=BISECT[k][0], strict=BISECT[k][1], integer=BISECT[k][2])
-    out = {**bisect.SEARCH_DEFAULTS, **out}
+    out = {**core.BISECT, **out}
     if not out["kappa_o"] < out["kappa_hi"]:
         _fail(source, "bisect.kappa_hi", f"expected a number > bisect.kappa_o = {out['kappa_o']}, "
                                          f"got {out['kappa_hi']!r}")
@@ -258,10 +237,8 @@ def _check_bisect(source, raw):
 def _check_sensitivity(source, raw):
     """sensitivity: Saltelli base samples N (a power of 2), the draw whose key fixes signs and
     structure, bootstrap resamples and confidence level; defaults filled."""
-    from .. import sensitivity
-
-    given = _mapping(source, "sensitivity", raw.get("sensitivity") or {}, list(sensitivity.DEFAULTS))
-    out = dict(sensitivity.DEFAULTS)
+    given = _mapping(source, "sensitivity", raw.get("sensitivity") or {}, list(core.SENSITIVITY))
+    out = dict(core.SENSITIVITY)
     for k, v in given.items():
         path = f"sensitivity.{k}"
         if k == "confidence":
@@ -277,8 +254,6 @@ def _check_sensitivity(source, raw):
 
 def _check_modes(source, raw, sweep):
     """What each mode requires of the grid, once the axes are checked."""
-    from .. import bisect, perturbations, sensitivity
-
     mode = sweep["mode"]
     sections = [(sec, sweep[sec]) for sec in ("grid", "zip")]
     if mode == "bisect":
@@ -288,7 +263,7 @@ def _check_modes(source, raw, sweep):
                                               "bisect.kappa_o (the designed gain) and bisect.kappa_hi instead")
             for i, c in enumerate(axes.get("controller", [])):
                 try:
-                    bisect.require_robust_gain(c)
+                    core.require_robust_gain(c)
                 except ValueError as err:
                     _fail(source, f"{sec}.controller[{i}]", f"mode bisect: {err}")
         if sweep["chunk"] < sweep["draws"]:
@@ -304,7 +279,7 @@ def _check_modes(source, raw, sweep):
         if not specs:
             _fail(source, path, "mode sensitivity needs a perturbation set with at least one kind (the factors); "
                                 "the nominal set [] has none")
-        for j, spec in enumerate(perturbations.normalize(specs, path)):
+        for j, spec in enumerate(core.perturbation_set(specs, path)):
             mag = spec["magnitude"]
             ranged = isinstance(mag, dict) and (("uniform" in mag and mag["uniform"][0] < mag["uniform"][1])
                                                 or ("normal" in mag and mag["normal"][1] > 0))
@@ -316,7 +291,7 @@ def _check_modes(source, raw, sweep):
     if len(n_factors) > 1:
         _fail(source, "grid.perturbations", f"mode sensitivity: every perturbation set needs the same number of "
                                             f"kinds (one Saltelli design per sweep), got {sorted(n_factors)}")
-    rows = sensitivity.n_samples(n_factors.pop(), sweep["sensitivity"]["samples"])
+    rows = core.sensitivity_rows(n_factors.pop(), sweep["sensitivity"]["samples"])
     if "draws" in raw and raw["draws"] != rows:
         _fail(source, "draws", f"set by sensitivity.samples in mode sensitivity: N (D + 2) = {rows} rows per "
                                f"cell; remove it (got {raw['draws']!r})")
@@ -338,16 +313,15 @@ def check(raw: dict, source: str = "<sweep>") -> dict:
     desc = raw.get("description", "")
     if not isinstance(desc, str):
         _fail(source, "description", f"expected a string, got {_kind(desc)}")
-    mode = _choice(source, "mode", raw.get("mode", "simulate"), MODES)
-    sim_d, lim_d, crit_d = _defaults()
+    mode = _choice(source, "mode", raw.get("mode", core.MODE), MODES)
     out = dict(name=name, description=desc, mode=mode,
-               seed=_number(source, "seed", raw.get("seed", 0), lo=0, integer=True),
-               draws=_number(source, "draws", raw.get("draws", 1), lo=0, strict=True, integer=True),
-               chunk=_number(source, "chunk", raw.get("chunk", 256), lo=0, strict=True, integer=True))
-    out["sim"] = _check_sim(source, raw, sim_d)
-    out["limits"] = _section(source, raw, "limits", lim_d,
+               seed=_number(source, "seed", raw.get("seed", core.SEED), lo=0, integer=True),
+               draws=_number(source, "draws", raw.get("draws", core.DRAWS), lo=0, strict=True, integer=True),
+               chunk=_number(source, "chunk", raw.get("chunk", core.CHUNK), lo=0, strict=True, integer=True))
+    out["sim"] = _check_sim(source, raw, core.SIM)
+    out["limits"] = _section(source, raw, "limits", core.LIMITS,
                              lambda p, k, v: _number(source, p, v, lo=0, strict=True, null=True))
-    out["criteria"] = _section(source, raw, "criteria", crit_d,
+    out["criteria"] = _section(source, raw, "criteria", core.CRITERIA,
                                lambda p, k, v: _number(source, p, v, lo=0, strict=True))
     for key, modes, check_section in (("pass", ("bisect", "sensitivity"), _check_pass),
                                       ("bisect", ("bisect",), _check_bisect),

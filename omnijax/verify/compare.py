@@ -16,14 +16,12 @@ import time
 from typing import NamedTuple
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
-jax.config.update("jax_enable_x64", True)
-import jax.numpy as jnp  # noqa: E402
-
-from .. import configs  # noqa: E402
-from ..params import default_params  # noqa: E402
-from . import mujoco_model  # noqa: E402
+from .. import configs, precision
+from ..params import default_params
+from . import mujoco_model
 
 
 class Run(NamedTuple):
@@ -69,6 +67,7 @@ def _controller(cfg, params):
     return make_controller("smc", cfg, params, gains=None, robust=False)
 
 
+@precision.float64
 def run_mujoco(cfg_name, params=None, duration=30.0, dt=1e-3, plant_params=None, **model_kw) -> Run:
     """The SMC (k = 0) flying maneuver 3 on the MuJoCo model. ``plant_params`` (default:
     ``params``) builds the MuJoCo model, so a deliberate model mismatch can be injected."""
@@ -104,6 +103,7 @@ def run_mujoco(cfg_name, params=None, duration=30.0, dt=1e-3, plant_params=None,
     return Run(np.arange(n + 1) * dt, xs, us)
 
 
+@precision.float64
 def run_omnijax_rollout(cfg_name, params=None, duration=30.0, dt=1e-3) -> Run:
     """Fallback omnijax side: the same controller on ``omnijax.plant`` with ``integrate.rk4_step``
     (u held over each step), in one lax.scan."""
@@ -129,6 +129,7 @@ def run_omnijax_rollout(cfg_name, params=None, duration=30.0, dt=1e-3) -> Run:
     return Run(np.arange(n + 1) * dt, xs, us)
 
 
+@precision.float64
 def run_omnijax(cfg_name, params=None, duration=30.0, dt=1e-3):
     """omnijax's own simulator (``omnijax.simulate.simulate``); falls back to
     ``run_omnijax_rollout`` when that module is not available. Returns (Run, source)."""
@@ -155,6 +156,7 @@ def _align(a: Run, b: Run, dt):
     return (Run(a.t[ia], a.x[ia], a.u[ia]), Run(b.t[ib], b.x[ib], b.u[ib]))
 
 
+@precision.float64
 def compare(cfg_name="hedral", duration=30.0, dt=1e-3, params=None, omnijax_side="auto", **model_kw) -> Comparison:
     cfg = configs.get_config(cfg_name)
     t0 = time.perf_counter()
@@ -233,6 +235,7 @@ def plot(c: Comparison, path: str) -> str:
     return path
 
 
+@precision.float64
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--config", default="hedral", help="hedral, tilt, tilt_hedral or all")

@@ -22,14 +22,12 @@ import time
 from typing import NamedTuple
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
-jax.config.update("jax_enable_x64", True)
-import jax.numpy as jnp  # noqa: E402
-
-from .. import compiled, configs  # noqa: E402
-from ..params import Params, default_params  # noqa: E402
-from . import mujoco_model  # noqa: E402
+from .. import compiled, configs, precision
+from ..params import Params, default_params
+from . import mujoco_model
 
 TAU = 0.02  # s, lag of the servos and of the BLDCs in this check
 GYRO_MODES = ("full", "no_dh", "off")
@@ -83,6 +81,7 @@ def _initial(cfg, params, robust):
     return x0, np.asarray(u0, dtype=np.float64)
 
 
+@precision.float64
 def run_mujoco(cfg_name, params=None, duration=10.0, dt=1e-3, tau=TAU, substeps=1, robust=ROBUST,
                spin="absolute", transverse_inertia=1e-14) -> GyroRun:
     """(a): the SMC on ``SpinningRotorPlant`` (MuJoCo timestep dt / substeps)."""
@@ -112,6 +111,7 @@ def run_mujoco(cfg_name, params=None, duration=10.0, dt=1e-3, tau=TAU, substeps=
     return GyroRun(np.arange(n + 1) * dt, xs, us, ys)
 
 
+@precision.float64
 def omnijax_period(cfg, params, dt=1e-3, tau=TAU, substeps=1, gyro="full"):
     """(x, u_c, y0) -> (x1, y1): one control period on ``plant.accelerations``, command u_c held,
     the lag's exact output u(s) and rate u'(s) at the RK4 stage times of ``substeps`` steps."""
@@ -171,6 +171,7 @@ def _build_runner(cfg_name, n, dt, tau, substeps, robust, with_gyro, params=None
 _cached_runner = compiled.cached(_build_runner)  # default parameters only
 
 
+@precision.float64
 def run_omnijax(cfg_name, params=None, duration=10.0, dt=1e-3, tau=TAU, substeps=1, robust=ROBUST,
                 gyro="full") -> GyroRun:
     """(b): the SMC on ``plant.accelerations`` with the lag solved exactly at the RK4 stages."""
@@ -189,6 +190,7 @@ def run_omnijax(cfg_name, params=None, duration=10.0, dt=1e-3, tau=TAU, substeps
     return GyroRun(np.arange(n + 1) * dt, cat(xs, xn), cat(us, np.asarray(us)[-1]), cat(ys, yn))
 
 
+@precision.float64
 def open_loop(cfg_name, params, x0, y0, commands, dt=1e-3, tau=TAU, substeps=1, gyro="full", engine="omnijax"):
     """States (N+1, 12) under a given command sequence (N, nu), each held for dt, from actuator
     output y0: on omnijax's plant, or on MuJoCo (``engine='mujoco'``, spinning rotors)."""
@@ -234,6 +236,7 @@ def differences(a: GyroRun, b: GyroRun):
     return float(dp), float(do)
 
 
+@precision.float64
 def compare(cfg_name="hedral", duration=10.0, dt=1e-3, tau=TAU, robust=ROBUST, gyros=("full", "no_dh"),
             substeps=1, mujoco_run=None, **mj_kw):
     """MuJoCo (spinning rotors) vs omnijax for each ``gyros`` mode: {mode: GyroComparison}."""
@@ -250,6 +253,7 @@ def compare(cfg_name="hedral", duration=10.0, dt=1e-3, tau=TAU, robust=ROBUST, g
     return out
 
 
+@precision.float64
 def tolerance_study(cfg_name="hedral", duration=10.0, dt=1e-3, tau=TAU, robust=ROBUST, fine=4):
     """Discretisation error of each engine at the check's step (1 ms against dt / fine), and the
     engines' difference at both steps: a physics mismatch would not shrink with the step."""

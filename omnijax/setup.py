@@ -1,0 +1,85 @@
+"""From user-level settings to what the rollout runs: the static ``Sim`` and the traced
+``CellInputs`` (validated; defaults from ``omnijax.defaults``). Setup only: nothing here is
+on the hot path.
+"""
+from __future__ import annotations
+
+import math
+
+import jax.numpy as jnp
+
+from . import configs, control, defaults as D, perturbations, precision, trajectories
+from .configs import Configuration
+from .params import Params, default_params, validate
+from .rollout import INITIAL_STATES, CellInputs, Criteria, Sim
+
+DTYPES = {"float32": jnp.float32, "float64": jnp.float64}
+
+
+def make_sim(config, controller, duration=D.DURATION, dt=D.DT, control_dt=D.CONTROL_DT, eval_start=D.EVAL_START,
+             disturbance_rate_hz=D.DISTURBANCE_RATE_HZ, max_delay=0, record=False, initial=D.INITIAL,
+             allocation=D.ALLOCATION, early_stop=D.EARLY_STOP) -> Sim:
+    """Validate the rates (s, Hz) and build the static Sim; ``control_dt`` None: ``dt``."""
+    cfg = configs.get_config(config) if isinstance(config, str) else config
+    kind = control.get_controller(controller)
+    configs.require_full_rank(cfg, f"the {kind} controller")
+    control_dt = dt if control_dt is None else control_dt
+    for name, v in (("dt", dt), ("control_dt", control_dt), ("duration", duration)):
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise ValueError(f"{name} must be a positive number of seconds, got {v!r}")
+    n_sub = round(control_dt / dt)
+    if n_sub < 1 or abs(n_sub * dt - control_dt) > 1e-9 * control_dt:
+        raise ValueError(f"control_dt = {control_dt} s must be a whole multiple of the plant step dt = {dt} s "
+                         f"(the control rate must divide the plant rate)")
+    n_steps = round(duration / control_dt)
+    if n_steps < 1:
+        raise ValueError(f"duration = {duration} s is shorter than one control step ({control_dt} s)")
+    if not 0 <= eval_start < duration:
+        raise ValueError(f"eval_start = {eval_start} s must lie in [0, duration = {duration} s)")
+    if initial not in INITIAL_STATES:
+        raise ValueError(f"initial = {initial!r}: expected one of {list(INITIAL_STATES)}")
+    dist_every = max(1, round(1.0 / (disturbance_rate_hz * dt)))
+    return Sim(cfg, kind, float(dt), int(n_sub), int(n_steps), int(round(eval_start / control_dt)), int(dist_every),
+               int(max_delay), bool(record), initial, allocation=control.get_allocation(allocation),
+               early_stop=bool(early_stop))
+
+
+def default_limits(cfg: Configuration, omega_max=D.OMEGA_MAX, angle_max_deg=D.ANGLE_MAX_DEG, dtype=jnp.float32):
+    """Actuator bounds: omega in [0, omega_max] (rad/s), |angle| <= angle_max (deg); None: unbounded."""
+    om = math.inf if omega_max is None else float(omega_max)
+    an = math.inf if angle_max_deg is None else math.radians(float(angle_max_deg))
+    ns = cfg.nv - 4
+    lo = jnp.asarray([0.0] * 4 + [-an] * ns, dtype)
+    hi = jnp.asarray([om] * 4 + [an] * ns, dtype)
+    return lo, hi
+
+
+def default_criteria(dtype=jnp.float32, settle_pos=D.SETTLE_POS, settle_att_deg=D.SETTLE_ATT_DEG,
+                     diverge_pos=D.DIVERGE_POS, diverge_att_deg=D.DIVERGE_ATT_DEG,
+                     min_cos_theta=D.MIN_COS_THETA) -> Criteria:
+    """The traced thresholds (m, deg -> rad) of ``rollout.Criteria``."""
+    return Criteria(*(jnp.asarray(v, dtype) for v in
+                      (settle_pos, math.radians(settle_att_deg), diverge_pos, math.radians(diverge_att_deg),
+                       min_cos_theta)))
+
+
+def make_inputs(sim: Sim, maneuver=D.MANEUVER, params: dict | Params | None = None, gains: dict | None = None,
+                perturbations_spec=None, omega_max=D.OMEGA_MAX, angle_max_deg=D.ANGLE_MAX_DEG,
+                criteria: dict | None = None, dtype=jnp.float32) -> CellInputs:
+    """Traced inputs of one cell from user-level settings (validated)."""
+    if jnp.dtype(dtype) == jnp.float64:
+        precision.require_x64("a float64 cell")
+    if isinstance(params, Params):
+        validate(params)
+        nominal = Params(*(jnp.asarray(x, dtype) for x in params))
+    else:
+        nominal = default_params(dtype, **(params or {}))
+    traj = trajectories.Trajectory(*(jnp.asarray(a, dtype) for a in trajectories.get_maneuver(maneuver)))
+    return CellInputs(
+        nominal=nominal,
+        gains=control.make_gains(sim.controller, gains, dtype),
+        traj=traj,
+        pert=perturbations.build(perturbations_spec or [], dtype),
+        limits=default_limits(sim.cfg, omega_max, angle_max_deg, dtype),
+        crit=default_criteria(dtype, **(criteria or {})),
+    )
