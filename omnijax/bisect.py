@@ -107,9 +107,11 @@ class PassCriterion:
 
 
 def require_robust_gain(controller: str) -> None:
-    """The UIF is a ratio of robust gains: refuse a controller that has none."""
-    if controller != "smc":
-        raise ValueError(f"controller {controller!r} has no robust gain k (the PID-based controller's gains are "
+    """The UIF is a ratio of robust gains: refuse a controller that declares none (``ROBUST_GAIN``)."""
+    from . import control
+
+    if control.robust_gain(controller) is None:
+        raise ValueError(f"controller {controller!r} has no robust gain (the PID-based controller's gains are "
                          "not a sliding-mode switching gain), so kappa* and the UIF are undefined for it; use "
                          "controller 'smc', or mode: simulate to fly it")
 

@@ -275,6 +275,13 @@ def pass_criterion(d: dict | None) -> dict:
     return PassCriterion.from_dict(d).as_dict()
 
 
+def has_robust_gain(name: str) -> bool:
+    """Whether controller ``name`` declares a robust gain (the one kappa scales)."""
+    from . import control
+
+    return control.robust_gain(name) is not None
+
+
 def require_robust_gain(name: str) -> None:
     """Refuse a controller without a robust gain to bisect (ValueError naming it and why)."""
     from .bisect import require_robust_gain

@@ -1,11 +1,12 @@
-"""The four airframes: rotor frames R_n, the maps u <-> v, the body wrench and G_b.
+"""Airframes: rotor frames R_n, the maps u <-> v, the body wrench and G_b.
 
 A configuration is data: for each rotor, the rotations that make R_n (section
-"Coordinate Systems"), and where the components of omega_n^2 R_n^T e_z sit in the
-virtual input v (eqs. affinev, affinev2). Everything else is derived from that data,
-so a new airframe is one more entry in ``CONFIGS``.
+"Coordinate Systems"), its arm and spin, and where the components of omega_n^2 R_n^T e_z sit
+in the virtual input v (eqs. affinev, affinev2). Everything else is derived from that data,
+so a new airframe is one file in ``omnijax/airframes`` that calls ``register`` (docs/EXTENDING.md).
 
-u = [omega_1..4, beta_1..4] (8) or [omega_1..4, beta_1..4, gamma_1..4] (12), rad/s and rad.
+u = [omega_1..N, beta_1..N(, gamma_1..N)], rad/s and rad: the paper's four have N = 4 and 8 or
+12 inputs; a fixed-tilt airframe has N inputs (v = omega^2).
 """
 from __future__ import annotations
 
@@ -17,30 +18,74 @@ import numpy as np
 from . import frames
 from .params import Params
 
-DRAG_SIGN = np.array([-1.0, 1.0, -1.0, 1.0])  # eq. (tau tot): -tau_1, +tau_2, -tau_3, +tau_4
-SPIN_SIGN = -DRAG_SIGN  # rotor n spins about +SPIN_SIGN[n] R_n^T e_z (reaction torque opposes it)
-ARM_DIR = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, -1.0], [0.0, 1.0]])  # r_n = [l*ARM_DIR, e]
+QUAD_ARMS = ((1.0, 0.0), (-1.0, 0.0), (0.0, -1.0), (0.0, 1.0))  # r_n = [l*ARM_DIR, e] of the paper's four
+QUAD_SPIN = (1.0, -1.0, 1.0, -1.0)  # eq. (tau tot): -tau_1, +tau_2, -tau_3, +tau_4 (drag opposes the spin)
 
 
 @dataclass(frozen=True)
 class Configuration:
-    """One airframe. ``rotations[n]`` lists (axis, angle) factors of R_n from left to right;
-    ``axis_map[n]`` gives, for the x, y, z components of omega_n^2 R_n^T e_z, the signed
-    1-based index into v (0: always zero)."""
+    """One airframe: ``n_rotors`` rotors, each with the rotations that make R_n (section
+    "Coordinate Systems") listed as (axis, angle) factors from left to right, where an angle is
+    a servo's name ('beta', 'gamma': an input) or a number (rad: a fixed tilt). ``axis_map[n]``
+    gives, for the x, y, z components of omega_n^2 R_n^T e_z, the signed 1-based index into v
+    (0: always zero; eqs. affinev, affinev2); a rotor without servos has v_n = omega_n^2 and
+    ``axis_map`` None. ``arms[n]`` is the arm's direction in the body x-y plane (r_n = [l arms_n, e])
+    and ``spin[n]`` = +-1 the sense in which rotor n turns about R_n^T e_z (its drag torque opposes it).
+
+    u = [omega_1..N, beta_1..N(, gamma_1..N)] (rad/s, rad): N, 2N or 3N inputs, nu = nv."""
 
     name: str
-    nv: int  # 8 (beta only) or 12 (beta and gamma)
+    nv: int  # inputs: n_rotors x (1 + number of servo angles per rotor)
     rotations: tuple
-    axis_map: tuple
+    axis_map: tuple | None = None
+    n_rotors: int = 4
+    arms: tuple = QUAD_ARMS
+    spin: tuple = QUAD_SPIN
+
+    def __post_init__(self):
+        n = self.n_rotors
+        if self.nv not in (n, 2 * n, 3 * n):
+            raise ValueError(f"airframe {self.name!r}: nv = {self.nv} must be n_rotors x 1, 2 or 3 (n_rotors = {n})")
+        for field in ("rotations", "arms", "spin"):
+            if len(getattr(self, field)) != n:
+                raise ValueError(f"airframe {self.name!r}: {field} has {len(getattr(self, field))} entries "
+                                 f"for {n} rotors")
+        if self.nv > n and (self.axis_map is None or len(self.axis_map) != n):
+            raise ValueError(f"airframe {self.name!r}: a servo airframe needs one axis_map entry per rotor")
 
     @property
     def nu(self) -> int:
         return self.nv
 
     @property
+    def n_servos(self) -> int:
+        """Servo inputs (nu - n_rotors): 0 for fixed rotors."""
+        return self.nv - self.n_rotors
+
+    @property
+    def omega(self) -> slice:
+        """Where the rotor speeds sit in u."""
+        return slice(0, self.n_rotors)
+
+    @property
+    def servos(self) -> slice:
+        """Where the servo angles sit in u (empty for fixed rotors)."""
+        return slice(self.n_rotors, self.nv)
+
+    @property
+    def drag(self) -> np.ndarray:
+        """(N,) signs of the drag torques about R_n^T e_z (eq. tau tot): -spin."""
+        return -np.asarray(self.spin, dtype=float)
+
+    @property
     def P(self) -> np.ndarray:
-        """(4, 3, nv) constant selection: omega_n^2 R_n^T e_z = P[n] v."""
-        P = np.zeros((4, 3, self.nv))
+        """(N, 3, nv) constant selection: omega_n^2 R_n^T e_z = P[n] v."""
+        n_r = self.n_rotors
+        P = np.zeros((n_r, 3, self.nv))
+        if self.axis_map is None:  # fixed rotors: v_n = omega_n^2 along the constant axis
+            for n, axis in enumerate(self.fixed_axes):
+                P[n, :, n] = axis
+            return P
         for n, comps in enumerate(self.axis_map):
             for k, idx in enumerate(comps):
                 if idx:
@@ -48,39 +93,45 @@ class Configuration:
         return P
 
     @property
+    def fixed_axes(self) -> np.ndarray:
+        """(N, 3) R_n^T e_z of rotors without servos, from their constant rotations."""
+        axes = []
+        for seq in self.rotations:
+            M = np.eye(3)
+            for axis, ang in seq:
+                M = M @ _rot_np(axis, float(ang))
+            axes.append(M[2])  # R_n^T e_z: the third row of R_n
+        return np.asarray(axes)
+
+    @property
     def angle_names(self) -> tuple:
-        return ("beta",) if self.nv == 8 else ("beta", "gamma")
+        """The servo angles of each rotor: (), ('beta',) or ('beta', 'gamma')."""
+        return ("beta", "gamma")[: self.nv // self.n_rotors - 1]
 
     @property
     def input_names(self) -> tuple:
-        return tuple(f"{a}_{i}" for a in ("omega",) + self.angle_names for i in range(1, 5))
+        return tuple(f"{a}_{i}" for a in ("omega",) + self.angle_names for i in range(1, self.n_rotors + 1))
 
 
-CONFIGS = {
-    c.name: c
-    for c in (
-        Configuration(
-            "hedral", 8,
-            rotations=((("y", "beta"),), (("y", "beta"),), (("x", "beta"),), (("x", "beta"),)),
-            axis_map=((1, 0, 5), (2, 0, 6), (0, -3, 7), (0, -4, 8)),
-        ),
-        Configuration(
-            "tilt", 8,
-            rotations=((("x", "beta"),), (("x", "beta"),), (("y", "beta"),), (("y", "beta"),)),
-            axis_map=((0, -1, 5), (0, -2, 6), (3, 0, 7), (4, 0, 8)),
-        ),
-        Configuration(
-            "half_tilt", 8,
-            rotations=((("x", "beta"),),) * 4,
-            axis_map=((0, -1, 5), (0, -2, 6), (0, -3, 7), (0, -4, 8)),
-        ),
-        Configuration(
-            "tilt_hedral", 12,
-            rotations=((("y", "beta"), ("x", "gamma")),) * 2 + ((("x", "beta"), ("y", "gamma")),) * 2,
-            axis_map=((1, -5, 9), (2, -6, 10), (7, -3, 11), (8, -4, 12)),
-        ),
-    )
-}
+_ROT = {"x": frames.Rx, "y": frames.Ry, "z": frames.Rz}
+
+
+def _rot_np(axis: str, a: float) -> np.ndarray:
+    """``frames.Rx/Ry/Rz`` (passive) in numpy, for constant angles (no tracing)."""
+    c, s = np.cos(a), np.sin(a)
+    i, j = {"x": (1, 2), "y": (2, 0), "z": (0, 1)}[axis]
+    M = np.eye(3)
+    M[i, i], M[i, j], M[j, i], M[j, j] = c, s, -s, c
+    return M
+CONFIGS: dict = {}
+
+
+def register(cfg: Configuration) -> Configuration:
+    """Add an airframe to ``CONFIGS`` (one file per airframe in ``omnijax/airframes``)."""
+    if cfg.name in CONFIGS and CONFIGS[cfg.name] != cfg:
+        raise ValueError(f"an airframe named {cfg.name!r} is already registered")
+    CONFIGS[cfg.name] = cfg
+    return cfg
 
 
 def get_config(name: str) -> Configuration:
@@ -92,30 +143,38 @@ def get_config(name: str) -> Configuration:
 
 
 def split_u(cfg: Configuration, u):
-    """(omega (4,), beta (4,), gamma (4,) or None)."""
-    return u[0:4], u[4:8], (u[8:12] if cfg.nv == 12 else None)
+    """(omega (N,), beta (N,) or None, gamma (N,) or None)."""
+    n = cfg.n_rotors
+    return u[0:n], (u[n:2 * n] if cfg.nv >= 2 * n else None), (u[2 * n:3 * n] if cfg.nv == 3 * n else None)
 
 
 def forward(cfg: Configuration, u):
-    """u -> v, eqs. (affinev) and (affinev2)."""
-    w2 = u[0:4] ** 2
-    sb, cb = jnp.sin(u[4:8]), jnp.cos(u[4:8])
-    if cfg.nv == 8:
+    """u -> v, eqs. (affinev) and (affinev2); v = omega^2 for fixed rotors."""
+    omega, beta, gamma = split_u(cfg, u)
+    w2 = omega ** 2
+    if beta is None:
+        return w2
+    sb, cb = jnp.sin(beta), jnp.cos(beta)
+    if gamma is None:
         return jnp.concatenate([w2 * sb, w2 * cb])
-    sg, cg = jnp.sin(u[8:12]), jnp.cos(u[8:12])
+    sg, cg = jnp.sin(gamma), jnp.cos(gamma)
     return jnp.concatenate([w2 * sb, w2 * cb * sg, w2 * cb * cg])
 
 
 def inverse(cfg: Configuration, v):
     """v -> u, the exact inverse of ``forward`` (eq. ucomp; NOTES point 2 for Tilt-Hedral).
 
-    atan2 keeps a negative vertical component on its own side; omega >= 0 always."""
-    if cfg.nv == 8:
-        a, c = v[0:4], v[4:8]
+    atan2 keeps a negative vertical component on its own side; omega >= 0 always. A fixed rotor
+    cannot thrust backwards: omega = sqrt(max(v, 0))."""
+    n = cfg.n_rotors
+    if cfg.nv == n:
+        return jnp.sqrt(jnp.maximum(v, 0.0))
+    if cfg.nv == 2 * n:
+        a, c = v[0:n], v[n:2 * n]
         beta = jnp.arctan2(a, c)
         omega = jnp.sqrt(jnp.sqrt(a * a + c * c))
         return jnp.concatenate([omega, beta])
-    a, b, c = v[0:4], v[4:8], v[8:12]
+    a, b, c = v[0:n], v[n:2 * n], v[2 * n:3 * n]
     bc = b * b + c * c
     gamma = jnp.arctan2(b, c)
     beta = jnp.arctan2(a, jnp.sqrt(bc))
@@ -124,39 +183,38 @@ def inverse(cfg: Configuration, v):
 
 
 def rotor_frames(cfg: Configuration, u):
-    """R_n (4, 3, 3) from the configuration's rotation sequence (section "Coordinate Systems")."""
+    """R_n (N, 3, 3) from the configuration's rotation sequence (section "Coordinate Systems")."""
     _, beta, gamma = split_u(cfg, u)
     angles = {"beta": beta, "gamma": gamma}
-    R = {"x": frames.Rx, "y": frames.Ry, "z": frames.Rz}
     out = []
     for n, seq in enumerate(cfg.rotations):
         M = jnp.eye(3, dtype=u.dtype)
         for axis, ang in seq:
-            M = M @ R[axis](angles[ang][n])
+            M = M @ _ROT[axis](angles[ang][n] if isinstance(ang, str) else jnp.asarray(ang, u.dtype))
         out.append(M)
     return jnp.stack(out)
 
 
 def rotor_axes(cfg: Configuration, u):
-    """Unit thrust axes R_n^T e_z in body coordinates, (4, 3), via the v-structure."""
-    unit = u.at[0:4].set(1.0)
+    """Unit thrust axes R_n^T e_z in body coordinates, (N, 3), via the v-structure."""
+    unit = u.at[cfg.omega].set(1.0)
     return jnp.einsum("nkj,j->nk", jnp.asarray(cfg.P, u.dtype), forward(cfg, unit))
 
 
-def arms(p: Params):
-    """r_n, CoG to rotor n, (4, 3): [l,0,e], [-l,0,e], [0,-l,e], [0,l,e]."""
-    d = jnp.asarray(ARM_DIR, dtype=p.l.dtype)
-    return jnp.concatenate([p.l * d, jnp.broadcast_to(p.e, (4, 1))], axis=1)
+def arms(cfg: Configuration, p: Params):
+    """r_n, CoG to rotor n, (N, 3): [l arms_n, e] (the paper's four: [l,0,e], [-l,0,e], [0,-l,e], [0,l,e])."""
+    d = jnp.asarray(cfg.arms, dtype=p.l.dtype)
+    return jnp.concatenate([p.l * d, jnp.broadcast_to(p.e, (cfg.n_rotors, 1))], axis=1)
 
 
 def G_b(cfg: Configuration, p: Params):
     """Body wrench per unit v, (6, nv): wrench_B = G_b v. Forces k_f sum P_n v; moments
     sum (k_f [r_n]x + s_n k_m) P_n v (eqs. f tot, moment tot, tau tot, with R_n^T: NOTES 1)."""
-    P = jnp.asarray(cfg.P, dtype=p.k_f.dtype)  # (4, 3, nv)
-    r = arms(p)
+    P = jnp.asarray(cfg.P, dtype=p.k_f.dtype)  # (N, 3, nv)
+    r = arms(cfg, p)
     force = p.k_f * P.sum(axis=0)
-    rx = jnp.stack([frames.cross(r[n], P[n]) for n in range(4)])  # (4, 3, nv)
-    drag = jnp.asarray(DRAG_SIGN, P.dtype)[:, None, None] * P
+    rx = jnp.stack([frames.cross(r[n], P[n]) for n in range(cfg.n_rotors)])  # (N, 3, nv)
+    drag = jnp.asarray(cfg.drag, P.dtype)[:, None, None] * P
     moment = p.k_f * rx.sum(axis=0) + p.k_m * drag.sum(axis=0)
     return jnp.concatenate([force, moment], axis=0)
 
@@ -164,6 +222,14 @@ def G_b(cfg: Configuration, p: Params):
 def wrench(cfg: Configuration, p: Params, u):
     """[force_B; moment_B] about the CoG from actuator values u, (6,)."""
     return G_b(cfg, p) @ forward(cfg, u)
+
+
+def hover_command(cfg: Configuration, p: Params):
+    """u of a level hover at rest (servos at 0): the min-norm v for the wrench [0, 0, m g, 0, 0, 0]."""
+    from .control.allocation import min_norm_solve
+
+    w = jnp.zeros(6, p.m.dtype).at[2].set(p.m * p.g)
+    return inverse(cfg, min_norm_solve(G_b(cfg, p), w, scale=p.k_f))
 
 
 def rank(cfg: Configuration, p: Params | None = None) -> int:
@@ -183,3 +249,6 @@ def require_full_rank(cfg: Configuration, what: str = "a fully-actuated controll
             f"configuration {cfg.name!r} is under-actuated: rank(G_b) = {r} < 6, so {what} "
             f"cannot track all six degrees of freedom (see the paper's 'Control Allocation')"
         )
+
+
+from . import airframes  # noqa: E402, F401  (registers every airframe module; they import this one)

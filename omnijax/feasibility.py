@@ -14,7 +14,7 @@ with area element cos(theta)). At each attitude:
   sqrt(sum omega_n^4), the PCF integrand), 1 for a level hover with vertical rotors;
 - **smallest singular value** of the allocation at that solution: of the 6 x nu Jacobian
   d wrench / d u = G_b dv/du, made dimensionless (rows by 1/(m g) for forces and 1/(m g l) for
-  moments; columns by the level-hover speed omega_h for the speeds and 1 rad for the angles).
+  moments; columns by the level-hover speeds omega_h for the speeds and 1 rad for the angles).
   It is the wrench a unit actuator move can produce in the weakest direction: small values mean
   a wrench change needs a large actuator move (a rotor near zero speed loses the authority of
   its servo, two rotors near parallel lose a moment). Half-Tilt's G_b has rank 5, so its
@@ -44,7 +44,7 @@ def _map_fn(config, omega_max, angle_max_deg, steps):
 
     from . import configs, frames, setup
     from .control import allocation, bounded
-    from .params import default_params, hover_speed
+    from .params import default_params
 
     f = jnp.float64
     cfg = configs.get_config(config)
@@ -53,6 +53,7 @@ def _map_fn(config, omega_max, angle_max_deg, steps):
     Gb = configs.G_b(cfg, p)
     bm = bounded.make_model(Gb, allocation.pinv_rows(Gb, scale=p.k_f), p.k_f, lim)
     mg, mgl = p.m * p.g, p.m * p.g * p.l
+    omega_h = configs.hover_command(cfg, p)[cfg.omega]  # the level-hover speeds
 
     def one(phi, theta):
         o = jnp.stack([phi, theta, jnp.zeros((), f)])
@@ -61,7 +62,7 @@ def _map_fn(config, omega_max, angle_max_deg, steps):
         u = jnp.clip(configs.inverse(cfg, v), lim[0], lim[1])
         r = configs.wrench(cfg, p, u) - w
         J = Gb @ jax.jacfwd(lambda uu: configs.forward(cfg, uu))(u)
-        col = jnp.concatenate([jnp.full(4, hover_speed(p)), jnp.ones(cfg.nv - 4, f)])
+        col = jnp.concatenate([omega_h, jnp.ones(cfg.n_servos, f)])
         row = jnp.concatenate([jnp.full(3, 1 / mg), jnp.full(3, 1 / mgl)])
         return u, r, row[:, None] * J * col[None, :], jnp.linalg.norm(configs.forward(cfg, u))
 

@@ -10,6 +10,7 @@ so the error term is not the rounding error of the add, and it recovered only pa
 is not ok gets NaN for every metric of the whole flight (it did not fly it); what it flew is in
 the ``*_flown`` columns, beside ``flown_time``.
 """
+from collections.abc import Callable
 from typing import NamedTuple
 
 import jax.numpy as jnp
@@ -45,16 +46,62 @@ class Acc(NamedTuple):
     n_all: jnp.ndarray  # control steps flown (for *_flown)
     lim_range: jnp.ndarray  # control steps flown whose min-norm command left an actuator range
     lim_rate: jnp.ndarray  # control steps flown whose min-norm command left the rate box of one period
+    extra: tuple = ()  # the states of the registered metrics (``register``), in EXTRA's order
 
 
 """pos_sq, att_sq: |p - p_d|^2, |o - o_d|^2 over the evaluation window; power: the integral of
 sqrt(sum omega^4) dt over the whole run; *_all: over every control step flown."""
 
 
+class Step(NamedTuple):
+    """What a registered metric sees at each control step (before the control update)."""
+
+    t: jnp.ndarray  # s
+    x: jnp.ndarray  # (12,) state
+    ref: jnp.ndarray  # (6,) reference pose
+    u: jnp.ndarray  # (nu,) command computed at t
+    alive: jnp.ndarray  # 1.0 while the draw flies (ok), else 0.0
+    in_window: jnp.ndarray  # 1.0 inside the evaluation window (and alive), else 0.0
+    dt_c: jnp.ndarray  # s, control period
+
+
+class Metric(NamedTuple):
+    """A registered metric (one file, docs/EXTENDING.md): ``init(dtype)`` its state (a pytree),
+    ``accumulate(state, step: Step)`` once per control step, ``finish(state, n_eval)`` a scalar
+    (n_eval: control steps in the evaluation window). A whole-flight column: NaN for a failed draw."""
+
+    init: Callable
+    accumulate: Callable
+    finish: Callable
+
+
+EXTRA: dict = {}  # name -> Metric, in registration order
+
+
+def register(name: str, metric: Metric) -> Metric:
+    """Add a metric column computed by every rollout compiled from now on."""
+    if name in EXTRA or name in WHOLE_FLIGHT or name in ("status", "kappa", "flown_time", "fail_time"):
+        raise ValueError(f"a metric named {name!r} already exists")
+    if not all(callable(f) for f in metric):
+        raise ValueError(f"metric {name!r}: init, accumulate and finish must be functions")
+    EXTRA[name] = metric
+    from . import compiled
+
+    compiled.clear()  # compiled rollouts do not carry the new metric
+    return metric
+
+
 def acc_init(nu, dtype):
     z = jnp.zeros((), dtype)
     v = jnp.zeros(len(SUMS) + nu, dtype)
-    return Acc(v, v, z, z, z, z, z, z, z, z, z, z)
+    return Acc(v, v, z, z, z, z, z, z, z, z, z, z, tuple(m.init(dtype) for m in EXTRA.values()))
+
+
+def accumulate(acc: Acc, step: Step) -> Acc:
+    """acc with every registered metric's state advanced by one control step (none: unchanged)."""
+    if not EXTRA:
+        return acc
+    return acc._replace(extra=tuple(m.accumulate(s, step) for m, s in zip(EXTRA.values(), acc.extra)))
 
 
 def count_limits(acc: Acc, alive, range_active, rate_active) -> Acc:
@@ -85,7 +132,7 @@ def total(acc: Acc, name):
 
 
 def pcf_integrand(omega):
-    """(omega_1^4 + ... + omega_4^4)^(1/2) = ||v|| (eq. normv)."""
+    """(omega_1^4 + ... + omega_N^4)^(1/2) = ||omega^2|| (eq. normv: ||v|| for the paper's four)."""
     w2 = omega * omega
     return jnp.sqrt(jnp.sum(w2 * w2))
 
@@ -100,9 +147,11 @@ def cf(npcf_1, npcf_2):
     return 200.0 * abs(npcf_1 - npcf_2) / (npcf_1 + npcf_2)
 
 
-def finish(acc: Acc, p_plant, duration, window, status, fail_time, nu_omega=4):
+def finish(acc: Acc, p_plant, duration, window, status, fail_time, n_rotors=4):
     """Scalars of one run from its accumulators. ``p_plant`` normalises NPCF (the cell's nominal
-    m, g, k_f); a failed draw's whole-flight metrics are NaN."""
+    m, g, k_f); a failed draw's whole-flight metrics are NaN. The total variation per input is
+    laid out as u: ``n_rotors`` speeds, then n_rotors beta (chatter_beta) and gamma (chatter_gamma)
+    where the airframe has those servos."""
     n = jnp.maximum(acc.n_eval, 1.0)
     pcf = total(acc, "power") / duration
     tv = total(acc, "tv") / window
@@ -111,15 +160,17 @@ def finish(acc: Acc, p_plant, duration, window, status, fail_time, nu_omega=4):
         rms_pos=jnp.sqrt(total(acc, "pos_sq") / n), max_pos=acc.pos_max,
         rms_att_deg=jnp.sqrt(total(acc, "att_sq") / n) * rad2deg, max_att_deg=acc.att_max * rad2deg,
         settling_time=acc.last_out, pcf=pcf, npcf=npcf_from_pcf(pcf, p_plant),
-        chatter_omega=tv[:nu_omega].mean(), chatter_beta=tv[nu_omega:nu_omega + 4].mean() * rad2deg,
+        chatter_omega=tv[:n_rotors].mean(),
         sat_omega_frac=acc.sat_omega / jnp.maximum(acc.n_plant, 1.0),
         sat_angle_frac=acc.sat_angle / jnp.maximum(acc.n_plant, 1.0),
     )
-    if tv.shape[0] > nu_omega + 4:
-        out["chatter_gamma"] = tv[nu_omega + 4:].mean() * rad2deg
+    for i, name in enumerate(("chatter_beta", "chatter_gamma")[: tv.shape[0] // n_rotors - 1]):
+        out[name] = tv[(i + 1) * n_rotors:(i + 2) * n_rotors].mean() * rad2deg
+    for (name, m), s in zip(EXTRA.items(), acc.extra):
+        out[name] = jnp.asarray(m.finish(s, acc.n_eval), pcf.dtype)
     ok = status == OK
     nan = jnp.asarray(jnp.nan, pcf.dtype)
-    out = {k: jnp.where(ok, v, nan) for k, v in out.items()}
+    out = {k: jnp.where(ok, out[k], nan) for k in WHOLE_FLIGHT + tuple(EXTRA) if k in out}
     flown = jnp.where(ok, jnp.asarray(duration, pcf.dtype), fail_time)
     n_all = jnp.maximum(acc.n_all, 1.0)
     out.update(
@@ -135,11 +186,13 @@ def finish(acc: Acc, p_plant, duration, window, status, fail_time, nu_omega=4):
     return out
 
 
-def lower_bounds(acc: Acc, p_plant, duration, window, n_eval, n_plant, nu_omega=4) -> jnp.ndarray:
+def lower_bounds(acc: Acc, p_plant, duration, window, n_eval, n_plant, n_rotors=4) -> jnp.ndarray:
     """(len(DECIDABLE),) lower bounds, mid-flight, on the final values of the DECIDABLE columns of
     a draw that stays ok: ``finish`` on the sums so far, divided by the final counts ``n_eval``
     (control steps in the window) and ``n_plant`` (plant steps). The sums and maxima only grow
-    (non-negative terms: float rounding is monotone), as does the last time out of the band."""
+    (non-negative terms: float rounding is monotone), as does the last time out of the band. A column
+    the airframe does not have (chatter_beta without servos) bounds nothing: -inf."""
     done = acc._replace(n_eval=jnp.asarray(n_eval, acc.n_eval.dtype), n_plant=jnp.asarray(n_plant, acc.n_plant.dtype))
-    out = finish(done, p_plant, duration, window, jnp.int32(OK), jnp.asarray(jnp.inf, acc.n_eval.dtype), nu_omega)
-    return jnp.stack([out[k] for k in DECIDABLE])
+    out = finish(done, p_plant, duration, window, jnp.int32(OK), jnp.asarray(jnp.inf, acc.n_eval.dtype), n_rotors)
+    none = jnp.asarray(-jnp.inf, acc.n_eval.dtype)
+    return jnp.stack([out.get(k, none) for k in DECIDABLE])

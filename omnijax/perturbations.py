@@ -12,6 +12,7 @@ kind ``j``, ``fold_in(that, j)``; results do not depend on batch size, chunking 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -26,10 +27,25 @@ from .params import Params
 
 @dataclass(frozen=True)
 class Kind:
+    """A perturbation kind. The paper's kinds are sampled inside ``sample``; a kind added by
+    ``register_kind`` (one file, docs/EXTENDING.md) declares where it acts and how:
+    ``apply(draw, value) -> Draw``, with ``value`` its sampled magnitude of shape ``shape``
+    (signed by the ``sign`` option). Only the fields ``acts_on`` names may change, and a kind that
+    is off leaves the draw exactly as it was (``sample`` selects with the on flag)."""
+
     doc: str
     unit: str
     default: object  # magnitude: number, {uniform: [lo, hi]} or {normal: [mu, sd]}; None: see doc
     options: dict = field(default_factory=dict)
+    acts_on: str | None = None  # registered kinds: a key of ACTS_ON
+    apply: Callable | None = None
+    shape: tuple = ()
+
+
+ACTS_ON = {"parameters": ("plant",), "controller_model": ("nominal",), "actuators": ("act",),
+           "disturbance": ("a_const", "a_seq", "M_d")}
+"""Where a registered kind may act: the Draw fields it may change (the plant's parameters, the
+controller's nominal model, the actuator settings, the disturbance accelerations and torque)."""
 
 
 SIGNS = {"random": 0.0, "positive": 1.0, "negative": -1.0}
@@ -81,6 +97,28 @@ KINDS = {
 CHOICES = {"sign": SIGNS, "direction": DIRECTIONS, "reading": None, "on": BLDC_ERROR_ON, "intensity": None}
 NAMES = tuple(KINDS)
 INDEX = {n: i for i, n in enumerate(NAMES)}
+BUILT_IN = NAMES  # sampled inside ``sample``; the others are registered
+
+
+def register_kind(name: str, kind: Kind) -> Kind:
+    """Add a perturbation kind (appended: the paper's kinds keep their indices, so their draws do
+    not change). Its options may only be ``sign`` (random, positive, negative)."""
+    global NAMES
+    if name in KINDS:
+        raise ValueError(f"a perturbation kind named {name!r} already exists")
+    if kind.acts_on not in ACTS_ON or not callable(kind.apply):
+        raise ValueError(f"kind {name!r}: acts_on must be one of {list(ACTS_ON)} and apply a function "
+                         f"(draw, value) -> Draw, got {kind.acts_on!r}, {kind.apply!r}")
+    if set(kind.options) - {"sign"}:
+        raise ValueError(f"kind {name!r}: a registered kind's only option is 'sign', got {sorted(kind.options)}")
+    _dist(kind.default, name)
+    KINDS[name] = kind
+    NAMES = tuple(KINDS)
+    INDEX[name] = len(NAMES) - 1
+    from . import compiled
+
+    compiled.clear()  # compiled rollouts know the old set of kinds
+    return kind
 
 
 def _choices(kind: str, key: str) -> dict | None:
@@ -294,9 +332,10 @@ class Draw(NamedTuple):
 
 
 def sample(ps: PerturbationSet, nominal: Params, limits, key, nu: int, dt: float, n_dist: int, dist_dt=None,
-           q=None):
-    """One draw: (Draw, dict of the sampled physical values). ``limits`` = (lo, hi) (nu,);
-    ``q`` (K,) quantiles of the magnitudes (NaN: random), see ``_sample``."""
+           q=None, n_rotors: int = 4):
+    """One draw: (Draw, dict of the sampled physical values). ``limits`` = (lo, hi) (nu,), the
+    first ``n_rotors`` inputs rotor speeds and the rest servo angles; ``q`` (K,) quantiles of the
+    magnitudes (NaN: random), see ``_sample``."""
     on = lambda name: ps.on[INDEX[name]]  # noqa: E731
     f = nominal.m.dtype
     q = no_quantiles(f) if q is None else q
@@ -315,7 +354,7 @@ def sample(ps: PerturbationSet, nominal: Params, limits, key, nu: int, dt: float
                              k_m=nominal.k_m * (1 + d_kf), J_r=nominal.J_r * gyro, e=e_plant)
     ctrl = nominal._replace(e=jnp.where(unm > 0, jnp.zeros((), f), nominal.e))
 
-    ns = nu - 4
+    nr, ns = n_rotors, nu - n_rotors
     inf = jnp.asarray(jnp.inf, f)
     sd_on, sd_val = on("servo_delay"), val("servo_delay", signed=False)
     reading = ps.servo_reading
@@ -323,20 +362,20 @@ def sample(ps: PerturbationSet, nominal: Params, limits, key, nu: int, dt: float
     servo_transport = sd_on * (ps.servo_transport + jnp.where(reading == 2, sd_val, 0.0))
     slew = jnp.where((reading == 0) & (sd_on > 0), (jnp.pi / 3) / jnp.maximum(sd_val, 1e-12), inf)  # rad/s
     servo_rate = jnp.minimum(jnp.where(sd_on > 0, ps.servo_rate, inf), slew)
-    tau = jnp.concatenate([jnp.full(4, on("bldc_delay") * val("bldc_delay", signed=False), f),
+    tau = jnp.concatenate([jnp.full(nr, on("bldc_delay") * val("bldc_delay", signed=False), f),
                            jnp.full(ns, servo_tau, f)])
     delay = jnp.concatenate([
-        jnp.full(4, jnp.round(on("bldc_delay") * ps.bldc_transport / dt), f),
+        jnp.full(nr, jnp.round(on("bldc_delay") * ps.bldc_transport / dt), f),
         jnp.full(ns, jnp.round(servo_transport / dt), f)]).astype(jnp.int32)
-    rate = jnp.concatenate([jnp.full(4, jnp.where(on("bldc_delay") > 0, ps.bldc_rate, inf), f),
+    rate = jnp.concatenate([jnp.full(nr, jnp.where(on("bldc_delay") > 0, ps.bldc_rate, inf), f),
                             jnp.full(ns, servo_rate, f)])
-    eps_b = on("bldc_error") * val("bldc_error", (4,))
+    eps_b = on("bldc_error") * val("bldc_error", (nr,))
     gain_b = jnp.where(ps.bldc_thrust > 0, jnp.sqrt(jnp.maximum(1 + eps_b, 0.0)), 1 + eps_b)
     eps_s = on("servo_error") * val("servo_error", (ns,))
     gain_s = jnp.where(ps.servo_offset > 0, 1.0, 1 + eps_s)
     offset_s = jnp.where(ps.servo_offset > 0, eps_s * SERVO_OFFSET_SCALE, 0.0)
     act = ActuatorParams(tau, delay, rate, jnp.concatenate([gain_b, gain_s]),
-                         jnp.concatenate([jnp.zeros(4, f), offset_s]), limits[0], limits[1])
+                         jnp.concatenate([jnp.zeros(nr, f), offset_s]), limits[0], limits[1])
 
     xi_c = on("constant_disturbance") * _horizontal(ps, INDEX["constant_disturbance"], key, 1, ps.cd_direction,
                                                      q[INDEX["constant_disturbance"]])[0]
@@ -351,16 +390,32 @@ def sample(ps: PerturbationSet, nominal: Params, limits, key, nu: int, dt: float
     a_seq = a_seq + on("dryden_turbulence") * ps.dryden_drag * gust.astype(f)
     M_d = on("torque_disturbance") * val("torque_disturbance", (3,))
 
+    draw = Draw(plant, ctrl, act, a_const, a_seq, M_d)
+    registered = {}
+    for name in NAMES[len(BUILT_IN):]:
+        kind, flag = KINDS[name], on(name)
+        value = flag * val(name, tuple(kind.shape), signed="sign" in kind.options)
+        new = kind.apply(draw, value)
+        draw = draw._replace(**{fld: jax.tree.map(lambda a, b, f=flag: jnp.where(f > 0, a, b).astype(b.dtype),
+                                                  getattr(new, fld), getattr(draw, fld))
+                                for fld in ACTS_ON[kind.acts_on]})
+        registered[f"{name}_value"] = value if value.ndim == 0 else value[0]
+    plant = draw.plant
+
+    def servo(arr):  # the first servo's setting (all servos share it); without servos NaN (0 steps of delay)
+        return arr[nr] if ns else jnp.zeros((), arr.dtype) if arr.dtype == jnp.int32 else jnp.asarray(jnp.nan, f)
+
     values = dict(m_plant=plant.m, Jxx_plant=plant.J[0], Jyy_plant=plant.J[1], Jzz_plant=plant.J[2],
                   k_f_plant=plant.k_f, k_m_plant=plant.k_m, J_r_plant=plant.J_r, e_plant=plant.e, e_ctrl=ctrl.e,
-                  tau_bldc=tau[0], tau_servo=tau[4], delay_steps_bldc=delay[0], delay_steps_servo=delay[4],
-                  rate_servo=rate[4], xi_const_x=xi_c[0], xi_const_y=xi_c[1],
+                  tau_bldc=tau[0], tau_servo=servo(tau), delay_steps_bldc=delay[0], delay_steps_servo=servo(delay),
+                  rate_servo=servo(rate), xi_const_x=xi_c[0], xi_const_y=xi_c[1],
                   xi_rand_mean_x=xi[:, 0].mean(), xi_rand_mean_y=xi[:, 1].mean(),
                   M_d_x=M_d[0], M_d_y=M_d[1], M_d_z=M_d[2])
-    values.update({f"bldc_gain_{i + 1}": act.gain[i] for i in range(4)})
-    values.update({f"servo_gain_{i + 1}": act.gain[4 + i] for i in range(ns)})
-    values.update({f"servo_offset_{i + 1}": act.offset[4 + i] for i in range(ns)})
-    return Draw(plant, ctrl, act, a_const, a_seq, M_d), values
+    values.update({f"bldc_gain_{i + 1}": act.gain[i] for i in range(nr)})
+    values.update({f"servo_gain_{i + 1}": act.gain[nr + i] for i in range(ns)})
+    values.update({f"servo_offset_{i + 1}": act.offset[nr + i] for i in range(ns)})
+    values.update(registered)
+    return draw, values
 
 
 def is_deterministic(specs) -> bool:

@@ -16,13 +16,15 @@ def body_rate(x):
 
 def _unit_axes(cfg, u, u_dot):
     """(``configs.forward`` with omega = 1, its time derivative for servo rates u_dot): one sin/cos
-    per servo angle."""
-    b = u[4:8]
+    per servo angle; ones and zeros for fixed rotors."""
+    n = cfg.n_rotors
+    if cfg.n_servos == 0:
+        return jnp.ones(n, u.dtype), jnp.zeros(n, u.dtype)
+    b, bd = u[n:2 * n], u_dot[n:2 * n]
     sb, cb = jnp.sin(b), jnp.cos(b)
-    bd = u_dot[4:8]
-    if cfg.nv == 8:
+    if cfg.nv == 2 * n:
         return jnp.concatenate([sb, cb]), jnp.concatenate([cb * bd, -sb * bd])
-    g, gd = u[8:12], u_dot[8:12]
+    g, gd = u[2 * n:3 * n], u_dot[2 * n:3 * n]
     sg, cg = jnp.sin(g), jnp.cos(g)
     unit = jnp.concatenate([sb, cb * sg, cb * cg])
     rate = jnp.concatenate([cb * bd, -sb * sg * bd + cb * cg * gd, -sb * cg * bd - cb * sg * gd])
@@ -36,19 +38,21 @@ def actuation(cfg, p: Params, Gb, u, u_dot):
     h = sum_n J_r s_n omega_n a_n, dh/dt = sum_n J_r s_n (omega_n' a_n + omega_n a_n'), with a_n the
     rotor axis (``configs.rotor_axes``) and s_n its spin sign; one sin/cos per servo angle."""
     unit, unit_rate = _unit_axes(cfg, u, u_dot)
-    om, om_d = u[0:4], u_dot[0:4]
-    w2 = jnp.concatenate([om * om] * (cfg.nv // 4))
+    om, om_d = u[cfg.omega], u_dot[cfg.omega]
+    w2 = jnp.concatenate([om * om] * (cfg.nv // cfg.n_rotors))
     wrench = _matvec(Gb, w2 * unit)
     axes, axes_dot = _select(cfg, unit), _select(cfg, unit_rate)
-    s = jnp.asarray(configs.SPIN_SIGN, dtype=u.dtype)
+    s = jnp.asarray(cfg.spin, dtype=u.dtype)
     h = p.J_r * ((s * om)[:, None] * axes).sum(axis=0)
     h_dot = p.J_r * ((s * om_d)[:, None] * axes + (s * om)[:, None] * axes_dot).sum(axis=0)
     return wrench, h, h_dot
 
 
 def _select(cfg, vec):
-    """(4, 3): the components of ``vec`` (nv,) that ``cfg.axis_map`` places on each rotor axis,
-    P[n] vec by static indexing (no batched dot in the hot path)."""
+    """(N, 3): the components of ``vec`` (nv,) that ``cfg.P`` places on each rotor axis, P[n] vec by
+    static indexing (no batched dot in the hot path); for fixed rotors, the constant axes times vec_n."""
+    if cfg.axis_map is None:
+        return jnp.asarray(cfg.fixed_axes, vec.dtype) * vec[:, None]
     z = jnp.zeros((), vec.dtype)
     return jnp.stack([jnp.stack([jnp.sign(i) * vec[abs(i) - 1] if i else z for i in comps])
                       for comps in cfg.axis_map])
@@ -62,8 +66,8 @@ def _matvec(M, v):
 def rotor_momentum(cfg, p: Params, u):
     """Angular momentum of the propellers in body axes, sum_n J_r s_n omega_n a_n (3,), with a_n
     the rotor axis and s_n its spin sign."""
-    axes = configs.rotor_axes(cfg, u)  # (4, 3)
-    spin = jnp.asarray(configs.SPIN_SIGN, dtype=u.dtype) * u[0:4]
+    axes = configs.rotor_axes(cfg, u)  # (N, 3)
+    spin = jnp.asarray(cfg.spin, dtype=u.dtype) * u[cfg.omega]
     return p.J_r * (spin[:, None] * axes).sum(axis=0)
 
 

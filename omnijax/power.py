@@ -18,7 +18,8 @@ def npcf_table(df: pd.DataFrame):
         raise ValueError(f"the power table needs columns {sorted(need)}; missing {sorted(missing)}")
     agg = df.groupby(["controller", "e", "config"], sort=False)["npcf"].median()
     table = agg.unstack("config")
-    configs = [c for c in ("hedral", "tilt", "tilt_hedral") if c in table.columns] or list(table.columns)
+    paper = [c for c in ("hedral", "tilt", "tilt_hedral") if c in table.columns]  # the paper's order first
+    configs = paper + [c for c in table.columns if c not in paper]
     table = table[configs]
     lines = ["NPCF, maneuver 3:", markdown.table(table, ".5f"), ""]
 

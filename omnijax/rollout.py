@@ -1,9 +1,12 @@
 """One draw's closed loop as a ``lax.scan`` (the hot path), vmapped over draws.
 
-Per control step: reference -> metrics -> controller (nominal model) -> n_sub plant steps
-of [delay line -> the actuators' exact solution at the RK4 stage times (values and rates)
--> RK4 of the true plant with the body wrench, the full gyroscopic reaction, external
-torques and disturbances at each stage]. A draw that diverges, reaches theta = +-90 deg or
+Per control step, as named pure stages: reference (``trajectories.reference``) -> errors
+(``errors_stage``) -> controller on the nominal model and allocation (``control_stage``) ->
+control-step metrics (``control_metrics_stage``) -> n_sub plant steps of [delay line and the
+actuators' exact solution at the RK4 stage times (``actuator_stage``) -> RK4 of the true plant
+with the body wrench, the full gyroscopic reaction, external torques and disturbances at each
+stage (``plant_stage``, which calls ``plant``: one physics path) -> power and saturation
+(``plant_metrics_stage``)] -> failure checks (``failure_stage``). A draw that diverges, reaches theta = +-90 deg or
 goes non-finite is frozen and flagged; the others in its batch are unaffected. Nothing in the
 step branches on Python values, calls autodiff or LAPACK.
 
@@ -111,16 +114,102 @@ class Carry(NamedTuple):
     fail_time: jnp.ndarray
 
 
+class Stages(NamedTuple):
+    """The actuator output over one plant step, at the RK4 stage times 0, dt/2, dt."""
+
+    u: tuple  # (u_0, u_h, u_1) values (u_0: the Simpson-exact value, ``actuators.stages``)
+    u_dot: tuple  # their rates (rotor accelerations, servo rates)
+    sat: jnp.ndarray  # (nu,) clamped at any stage
+    u_start: jnp.ndarray  # the value just after the step's start (a lag-free channel has jumped)
+
+
+# The stages of one control step, in the order the rollout calls them: reference
+# (``trajectories.reference``), errors, control, control-step metrics, then per plant step
+# actuators -> plant -> plant-step metrics, then the failure checks. Each is pure.
+
+def errors_stage(x, pose):
+    """(|p - p_d|, |o - o_d|): the position and attitude errors of state x against the pose."""
+    return jnp.linalg.norm(x[0:3] - pose[0:3]), jnp.linalg.norm(x[3:6] - pose[3:6])
+
+
+def control_stage(sim: Sim, model, c: Carry, ref, dt_c):
+    """The controller on the measured state and the allocation: (cstate, u_cmd, activity)."""
+    return control.step_limited(sim.cfg, sim.controller, model, c.cstate, c.x, ref, dt_c, c.saturated,
+                                sim.allocation, c.u_prev)
+
+
+def control_metrics_stage(acc: metrics.Acc, k, t, dt_c, in_win, alive, e_p, e_o, out_band, u_cmd, u_prev, lim,
+                          step: metrics.Step) -> metrics.Acc:
+    """One control step's contributions: squared errors (window and flown), peaks, the command's
+    total variation, the settling time, allocation activity and the registered metrics."""
+    f = acc.n_eval.dtype
+    wf, wa = in_win.astype(f), alive.astype(f)
+    acc = metrics.add(metrics.fold(acc, k % metrics.BLOCK == 0), pos_sq=wf * e_p**2, att_sq=wf * e_o**2,
+                      pos_sq_all=wa * e_p**2, att_sq_all=wa * e_o**2, tv=wf * jnp.abs(u_cmd - u_prev))
+    acc = acc._replace(
+        pos_max=jnp.maximum(acc.pos_max, wf * e_p), att_max=jnp.maximum(acc.att_max, wf * e_o),
+        n_eval=acc.n_eval + wf, n_all=acc.n_all + wa,
+        last_out=jnp.where(out_band & alive, t + dt_c, acc.last_out))
+    acc = metrics.count_limits(acc, wa, lim.range, lim.rate)
+    return metrics.accumulate(acc, step)
+
+
+def actuator_stage(a: actuators.ActuatorParams, s: actuators.ActuatorState, u_cmd, dt):
+    """Delay line, then the lag's exact solution at the RK4 stage times, error and clamp:
+    (new actuator state, Stages)."""
+    buf, target = actuators.delayed(a, s, u_cmd)
+    seg = actuators.segment(a, s.y, target)
+    (y0, yd0), (yh, ydh), (y1, yd1), y_start = actuators.stages(seg, dt)
+    (u0, ud0, s0), (uh, udh, sh), (u1, ud1, s1) = (actuators.applied(a, y, yd)
+                                                   for y, yd in ((y0, yd0), (yh, ydh), (y1, yd1)))
+    u_start = actuators.applied(a, y_start, yd0)[0]
+    return actuators.ActuatorState(y1, buf), Stages((u0, uh, u1), (ud0, udh, ud1), s0 | sh | s1, u_start)
+
+
+def plant_stage(cfg: Configuration, p: Params, Gb, x, st: Stages, u_last, a_d, M_d, dt):
+    """One RK4 step of the true plant (eqs. positioneq, orient dyn, dyn disturb): the momentum
+    exchange of an actuator jump (``plant.rotor_exchange``), then the body with the wrench, the
+    full gyroscopic reaction and the disturbances of ``plant.state_derivative_actuated``; what the
+    actuators do at the three stage times does not depend on the body's state."""
+    x = plant.rotor_exchange(cfg, p, x, u_last, st.u_start)
+    act0, act_h, act1 = (plant.actuation(cfg, p, Gb, u, ud) for u, ud in zip(st.u, st.u_dot))
+    return rk4_step_inputs(lambda xx, act: plant.state_derivative_actuated(p, xx, act, a_d, M_d), x, dt,
+                           act0, act_h, act1)
+
+
+def plant_metrics_stage(cfg: Configuration, acc: metrics.Acc, st: Stages, dt) -> metrics.Acc:
+    """One plant step's contributions: the power integral (Simpson on the stage values, eq. PCF)
+    and the saturation counts."""
+    f = acc.n_plant.dtype
+    power = (metrics.pcf_integrand(u[cfg.omega]) for u in st.u)
+    acc = metrics.add(acc, power=simpson(*power, dt))
+    return acc._replace(sat_omega=acc.sat_omega + jnp.any(st.sat[cfg.omega]).astype(f),
+                        sat_angle=acc.sat_angle + jnp.any(st.sat[cfg.servos]).astype(f), n_plant=acc.n_plant + 1)
+
+
+def failure_stage(crit: Criteria, x_before, x, pose, u_cmd, alive, status_before):
+    """The status after a control step: singular attitude (either end of the step), non-finite,
+    diverged, or ok; a draw that had already failed keeps its status."""
+    err_p, err_o = errors_stage(x, pose)
+    singular = (jnp.abs(jnp.cos(x_before[4])) < crit.min_cos_theta) | (jnp.abs(jnp.cos(x[4])) < crit.min_cos_theta)
+    finite = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(u_cmd))
+    diverged = (err_p > crit.diverge_pos) | (err_o > crit.diverge_att)
+    status = jnp.where(singular, metrics.SINGULAR, jnp.where(~finite, metrics.NONFINITE,
+                       jnp.where(diverged, metrics.DIVERGED, metrics.OK))).astype(jnp.int32)
+    return jnp.where(alive, status, status_before)
+
+
 def rollout(sim: Sim, cell: CellInputs, kappa, key, quantiles=None, bounds=None):
     """One draw: (metrics dict, sampled values dict[, time series]). ``kappa`` (scalar or
-    [kappa_t, kappa_r]) scales the SMC's k; ``quantiles`` (K,) fixes magnitudes (NaN: random);
-    ``bounds`` (len(metrics.DECIDABLE),) upper bounds past which the draw may stop (module
-    docstring; None or inf: it stops only when it has failed)."""
+    [kappa_t, kappa_r]) scales the controller's robust gain; ``quantiles`` (K,) fixes magnitudes
+    (NaN: random); ``bounds`` (len(metrics.DECIDABLE),) upper bounds past which the draw may stop
+    (module docstring; None or inf: it stops only when it has failed)."""
     cfg, nu, f = sim.cfg, sim.cfg.nv, cell.nominal.m.dtype
     dt, dt_c = jnp.asarray(sim.dt, f), jnp.asarray(sim.dt_c, f)
     draw, sampled = perturbations.sample(cell.pert, cell.nominal, cell.limits, key, nu, sim.dt, sim.n_dist,
-                                         sim.dt * sim.dist_every, quantiles)
-    gains = cell.gains._replace(k=cell.gains.k * gain_scale(kappa, f)) if sim.controller == "smc" else cell.gains
+                                         sim.dt * sim.dist_every, quantiles, cfg.n_rotors)
+    rg = control.robust_gain(sim.controller)  # the gain kappa scales (None: kappa does nothing)
+    gains = cell.gains if rg is None else cell.gains._replace(**{rg: getattr(cell.gains, rg) * gain_scale(kappa, f)})
     # The allocation knows the actuator ranges and the actuators' rate limits over one control period.
     model = control.control_model(cfg, draw.nominal, gains, cell.limits, draw.act.rate * dt_c)
     Gb_true = configs.G_b(cfg, draw.plant)
@@ -139,59 +228,27 @@ def rollout(sim: Sim, cell: CellInputs, kappa, key, quantiles=None, bounds=None)
     carry = Carry(x0, ctrl.init(model), act0, u0, u_last0, jnp.bool_(False), metrics.acc_init(nu, f),
                   jnp.int32(metrics.OK), jnp.asarray(jnp.inf, f))
 
-    def f_x(xx, act, a_d):
-        return plant.state_derivative_actuated(draw.plant, xx, act, a_d, draw.M_d)
-
     def plant_step(state, j):
         x, act, acc, u_cmd, u_last, sat_any = state
-        buf, target = actuators.delayed(draw.act, act, u_cmd)
-        seg = actuators.segment(draw.act, act.y, target)
-        (y0, yd0), (yh, ydh), (y1, yd1), y_start = actuators.stages(seg, dt)
-        (u0_, ud0, s0), (uh, udh, sh), (u1, ud1, s1) = (actuators.applied(draw.act, y, yd)
-                                                         for y, yd in ((y0, yd0), (yh, ydh), (y1, yd1)))
-        u_start = actuators.applied(draw.act, y_start, yd0)[0]
-        x = plant.rotor_exchange(cfg, draw.plant, x, u_last, u_start)
-        a_d = disturbance(sim, draw, j)
-        # What the actuators do at the three stage times does not depend on the body's state.
-        act0, act_h, act1 = (plant.actuation(cfg, draw.plant, Gb_true, u, ud)
-                             for u, ud in ((u0_, ud0), (uh, udh), (u1, ud1)))
-        x = rk4_step_inputs(lambda xx, act: f_x(xx, act, a_d), x, dt, act0, act_h, act1)
-        sat = s0 | sh | s1
-        acc = metrics.add(acc, power=simpson(metrics.pcf_integrand(u0_[0:4]), metrics.pcf_integrand(uh[0:4]),
-                                             metrics.pcf_integrand(u1[0:4]), dt))
-        acc = acc._replace(sat_omega=acc.sat_omega + jnp.any(sat[0:4]).astype(f),
-                           sat_angle=acc.sat_angle + jnp.any(sat[4:]).astype(f), n_plant=acc.n_plant + 1)
-        return (x, actuators.ActuatorState(y1, buf), acc, u_cmd, u1, sat_any | jnp.any(sat)), u1
+        act, st = actuator_stage(draw.act, act, u_cmd, dt)
+        x = plant_stage(cfg, draw.plant, Gb_true, x, st, u_last, disturbance(sim, draw, j), draw.M_d, dt)
+        acc = plant_metrics_stage(cfg, acc, st, dt)
+        return (x, act, acc, u_cmd, st.u[2], sat_any | jnp.any(st.sat)), st.u[2]
 
     def control_step(c: Carry, k):
         t = k.astype(f) * dt_c
         ref = trajectories.reference(cell.traj, t)
         alive = c.status == metrics.OK
-        e_p = jnp.linalg.norm(c.x[0:3] - ref[0][0:3])
-        e_o = jnp.linalg.norm(c.x[3:6] - ref[0][3:6])
+        e_p, e_o = errors_stage(c.x, ref[0])
         in_win = (k >= sim.eval_start) & alive
-        wf, wa = in_win.astype(f), alive.astype(f)
         out_band = (e_p > crit.settle_pos) | (e_o > crit.settle_att)
-        cstate, u_cmd, lim = control.step_limited(cfg, sim.controller, model, c.cstate, c.x, ref, dt_c, c.saturated,
-                                                  sim.allocation, c.u_prev)
-        acc = metrics.add(metrics.fold(c.acc, k % metrics.BLOCK == 0), pos_sq=wf * e_p**2, att_sq=wf * e_o**2,
-                          pos_sq_all=wa * e_p**2, att_sq_all=wa * e_o**2, tv=wf * jnp.abs(u_cmd - c.u_prev))
-        acc = acc._replace(
-            pos_max=jnp.maximum(acc.pos_max, wf * e_p), att_max=jnp.maximum(acc.att_max, wf * e_o),
-            n_eval=acc.n_eval + wf, n_all=acc.n_all + wa,
-            last_out=jnp.where(out_band & alive, t + dt_c, acc.last_out))
-        acc = metrics.count_limits(acc, wa, lim.range, lim.rate)
+        cstate, u_cmd, lim = control_stage(sim, model, c, ref, dt_c)
+        step = metrics.Step(t, c.x, ref[0], u_cmd, alive.astype(f), in_win.astype(f), dt_c)
+        acc = control_metrics_stage(c.acc, k, t, dt_c, in_win, alive, e_p, e_o, out_band, u_cmd, c.u_prev, lim, step)
         (x, act, acc, _, u_last, sat), u_app = jax.lax.scan(
             plant_step, (c.x, c.act, acc, u_cmd, c.u_last, jnp.bool_(False)), k * sim.n_sub + jnp.arange(sim.n_sub))
-        # Failure checks on the new state; a failed draw keeps its last good state and metrics.
-        err_p = jnp.linalg.norm(x[0:3] - ref[0][0:3])
-        err_o = jnp.linalg.norm(x[3:6] - ref[0][3:6])
-        singular = (jnp.abs(jnp.cos(c.x[4])) < crit.min_cos_theta) | (jnp.abs(jnp.cos(x[4])) < crit.min_cos_theta)
-        finite = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(u_cmd))
-        diverged = (err_p > crit.diverge_pos) | (err_o > crit.diverge_att)
-        status = jnp.where(singular, metrics.SINGULAR, jnp.where(~finite, metrics.NONFINITE,
-                           jnp.where(diverged, metrics.DIVERGED, metrics.OK))).astype(jnp.int32)
-        status = jnp.where(alive, status, c.status)
+        # A failed draw keeps its last good state and metrics.
+        status = failure_stage(crit, c.x, x, ref[0], u_cmd, alive, c.status)
         keep = alive & (status == metrics.OK)
         new = (x, cstate, act, u_cmd, u_last, sat, acc)
         kept = jax.tree.map(lambda a, b: jnp.where(keep, a, b), new, tuple(c[:7]))
@@ -223,12 +280,13 @@ def rollout(sim: Sim, cell: CellInputs, kappa, key, quantiles=None, bounds=None)
         def undecided(state):
             b, c = state
             low = metrics.lower_bounds(c.acc, cell.nominal, sim.duration, window, sim.n_steps - sim.eval_start,
-                                       sim.n_steps * sim.n_sub)
+                                       sim.n_steps * sim.n_sub, cfg.n_rotors)
             return (b < n_blocks) & (c.status == metrics.OK) & ~jnp.any(low > limit)
 
         _, final = jax.lax.while_loop(undecided, lambda s: (s[0] + 1, run_block(s[1], s[0])[0]),
                                       (jnp.int32(0), carry))
-    out = metrics.finish(final.acc, cell.nominal, sim.duration, window, final.status, final.fail_time)
+    out = metrics.finish(final.acc, cell.nominal, sim.duration, window, final.status, final.fail_time,
+                         cfg.n_rotors)
     kap = jnp.asarray(kappa, f)
     out.update(status=final.status, **({"kappa": kap} if kap.ndim == 0 else {"kappa_t": kap[0], "kappa_r": kap[1]}))
     if sim.record:

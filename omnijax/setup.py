@@ -48,9 +48,9 @@ def default_limits(cfg: Configuration, omega_max=D.OMEGA_MAX, angle_max_deg=D.AN
     """Actuator bounds: omega in [0, omega_max] (rad/s), |angle| <= angle_max (deg); None: unbounded."""
     om = math.inf if omega_max is None else float(omega_max)
     an = math.inf if angle_max_deg is None else math.radians(float(angle_max_deg))
-    ns = cfg.nv - 4
-    lo = jnp.asarray([0.0] * 4 + [-an] * ns, dtype)
-    hi = jnp.asarray([om] * 4 + [an] * ns, dtype)
+    n, ns = cfg.n_rotors, cfg.n_servos
+    lo = jnp.asarray([0.0] * n + [-an] * ns, dtype)
+    hi = jnp.asarray([om] * n + [an] * ns, dtype)
     return lo, hi
 
 

@@ -109,13 +109,14 @@ def fly(cell: dict, draw: int = 0, robust: bool = True) -> Result:
     """One draw of a cell, unbatched, with its time series."""
     import jax.numpy as jnp
 
-    from . import engine, perturbations
+    from . import control, engine, perturbations
 
     with _scope(cell):
         sim, inputs = engine.build(cell)
         sim = sim._replace(record=True)
-        if not robust and sim.controller == "smc":
-            inputs = inputs._replace(gains=inputs.gains._replace(k=jnp.zeros_like(inputs.gains.k)))
+        rg = control.robust_gain(sim.controller)
+        if not robust and rg is not None:
+            inputs = inputs._replace(gains=inputs.gains._replace(**{rg: jnp.zeros_like(getattr(inputs.gains, rg))}))
         f = inputs.nominal.m.dtype
         out, sampled, series = _flight(sim)(inputs, jnp.asarray(float(cell.get("kappa", D.KAPPA)), f),
                                             perturbations.draw_key(int(cell.get("seed", D.SEED)), int(draw)))

@@ -1,5 +1,6 @@
-"""Test settings: two host devices (sharding tests), float64 available, strict rank promotion
-is not forced globally because the batched code relies on explicit shapes.
+"""Test settings: two host devices (sharding tests), float64 available, and strict rank
+promotion (``jax_numpy_rank_promotion = "raise"``): an operation that would silently broadcast
+arrays of different ranks fails the test instead.
 
 Each test module releases its compiled code when it ends (``omnijax.compiled.clear``): an
 XLA:CPU rollout holds ~1400 memory maps, and a process is capped at vm.max_map_count (65530),
@@ -12,6 +13,7 @@ import jax  # noqa: E402
 import pytest  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
+jax.config.update("jax_numpy_rank_promotion", "raise")
 
 
 @pytest.fixture

@@ -82,7 +82,7 @@ def test_bounded_edge_hover_with_a_mass_error():
     assert np.abs(r.u[:, 4:]).max() <= math.radians(90.0) * (1 + 1e-6)
 
 
-@pytest.mark.parametrize("config", ["tilt_hedral", "hedral", "tilt"])
+@pytest.mark.parametrize("config", ["tilt_hedral", "hedral"])  # Tilt runs Hedral's 8-input code path
 def test_bounded_equals_min_norm_where_no_bound_is_active(config):
     """Done-when: over maneuvers 1-4 the bounded allocation's commands equal min-norm's (to 1e-6,
     relative) at every step before a bound first becomes active (here: no bound ever is)."""

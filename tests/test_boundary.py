@@ -123,7 +123,7 @@ def test_validate_refuses_a_bisect_sweep_with_the_pid_controller(tmp_path, capsy
         """))
     assert cli.main(["validate", str(path)]) == cli.EXIT_FAILURE
     err = capsys.readouterr().err
-    assert "grid.controller[0]: mode bisect: controller 'pid' has no robust gain k" in err, err
+    assert "grid.controller[0]: mode bisect: controller 'pid' has no robust gain" in err, err
     assert "kappa* and the UIF are undefined for it" in err
 
 

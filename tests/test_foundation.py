@@ -27,26 +27,27 @@ def test_G_b_equals_paper(name):
 
 def test_rank():
     assert {n: configs.rank(c) for n, c in configs.CONFIGS.items()} == {
-        "hedral": 6, "tilt": 6, "half_tilt": 5, "tilt_hedral": 6}
+        "hedral": 6, "tilt": 6, "half_tilt": 5, "tilt_hedral": 6, "hexarotor": 6}
 
 
 @pytest.mark.parametrize("name", configs.CONFIGS)
 def test_round_trip_and_rotor_frames(name):
     cfg = configs.get_config(name)
     rng = np.random.default_rng(1)
-    omega = rng.uniform(1.0, 1500.0, (200, 4))
-    angles = rng.uniform(-np.radians(80), np.radians(80), (200, cfg.nv - 4))
+    n = cfg.n_rotors
+    omega = rng.uniform(1.0, 1500.0, (200, n))
+    angles = rng.uniform(-np.radians(80), np.radians(80), (200, cfg.n_servos))
     u = jnp.asarray(np.hstack([omega, angles]))
     back = jax.vmap(lambda uu: configs.inverse(cfg, configs.forward(cfg, uu)))(u)
     np.testing.assert_allclose(back, u, rtol=1e-12, atol=1e-12)
     # zero speed maps back to zero speed
-    z = configs.inverse(cfg, configs.forward(cfg, u[0].at[0:4].set(0.0)))
-    np.testing.assert_array_equal(z[0:4], 0.0)
+    z = configs.inverse(cfg, configs.forward(cfg, u[0].at[0:n].set(0.0)))
+    np.testing.assert_array_equal(z[0:n], 0.0)
     # omega^2 R_n^T e_z (paper's rotation sequences) equals P_n v (the v-structure)
     for uu in u[:20]:
         R = configs.rotor_frames(cfg, uu)
         axes = jnp.einsum("nji,j->ni", R, jnp.array([0.0, 0.0, 1.0]))
-        lhs = uu[0:4, None] ** 2 * axes
+        lhs = uu[0:n, None] ** 2 * axes
         rhs = jnp.einsum("nkj,j->nk", jnp.asarray(cfg.P), configs.forward(cfg, uu))
         np.testing.assert_allclose(lhs, rhs, rtol=1e-12, atol=1e-9)
 

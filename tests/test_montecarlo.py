@@ -36,7 +36,7 @@ def test_same_rows_across_chunk_sizes(dtype, rtol):
     9e4 deg/s), a sliding-mode switch that amplifies any last-bit difference (7 % in chatter_beta,
     in float64 too): that is the dynamics, not the bookkeeping."""
     sim = short()
-    draws = np.arange(5, 25)
+    draws = np.arange(5, 17)  # chunk 7: a full chunk and a padded tail
     for spec, compare in ((ALL, False), (CALM, True)):
         cell = setup.make_inputs(sim, "m3", perturbations_spec=spec, dtype=dtype)
         runs = [frame(runner.run_draws(sim, cell, 7, draws, chunk=c)) for c in (1, 7, 1024)]

@@ -160,13 +160,13 @@ def _random_rates(rng, nu):
 def test_spinning_rotor_model(params):
     """Propeller bodies: inertia (~0, ~0, J_r) about their spin hinge, which is the rotor axis;
     spin signs = omnijax's; the thin-disc option; the kinematic model is unchanged."""
-    from omnijax.verify.mujoco_model import SPIN_SIGN, SpinningRotorPlant
+    from omnijax.verify.mujoco_model import SpinningRotorPlant
 
-    assert np.array_equal(SPIN_SIGN, configs.SPIN_SIGN)
     assert "spin1" not in mujoco_model.build_mjcf("tilt", params)
     for name in FULL:
         sp = SpinningRotorPlant.create(name, params)
         disc = SpinningRotorPlant.create(name, params, transverse_inertia="disc")
+        assert tuple(sp._s) == (1.0, -1.0, 1.0, -1.0)  # eq. (tau tot): drag -tau_1, +tau_2, -tau_3, +tau_4
         for n in range(4):
             b = sp.model.body(f"prop{n + 1}").id
             np.testing.assert_allclose(sp.model.body_inertia[b], [1e-14, 1e-14, 3e-5])
@@ -186,13 +186,13 @@ def test_spinning_rotors_open_loop_full_gyroscopic(name, params):
     """mj_forward with spinning propellers and moving servos = plant.accelerations(..., u_dot)
     (relative 1e-8); without dh/dt omnijax is off by far more. The joints follow the prescription
     exactly, and the motor torque is s_n (J_r omega_n' + k_m omega_n^2): the drag counted once."""
-    from omnijax.verify.mujoco_model import SPIN_SIGN, SpinningRotorPlant
+    from omnijax.verify.mujoco_model import SpinningRotorPlant
 
     cfg = configs.get_config(name)
     sp = SpinningRotorPlant.create(name, params)
     full = jax.jit(lambda x, u, ud: plant.accelerations(cfg, params, x, u, u_dot=ud))
     rng = np.random.default_rng(12)
-    s = np.asarray(SPIN_SIGN)
+    s = sp._s
     worst, worst_no_dh = 0.0, np.inf
     for _ in range(25):
         x, u = _random_case(rng, cfg.nu)

@@ -91,7 +91,7 @@ def test_draws_must_be_positive(tmp_path, n):
 
 def test_unknown_configuration(tmp_path):
     msg = error(write(tmp_path, BASE.replace("config: [hedral]", "config: [hedral, quadro]")))
-    assert "grid.config[1]: unknown configuration 'quadro'; expected one of ['half_tilt', 'hedral', 'tilt'," in msg
+    assert "grid.config[1]: unknown configuration 'quadro'; expected one of ['half_tilt', 'hedral', 'hexarotor', 'tilt'," in msg
 
 
 def test_unknown_perturbation_kind(tmp_path):
@@ -252,10 +252,19 @@ def test_bisect_mode_keys(tmp_path):
 def test_bisect_refuses_the_pid_controller_and_split_cells(tmp_path):
     text = BASE.replace("draws: 4", "draws: 4\nmode: bisect") + "  controller: [smc, pid]\n"
     msg = error(write(tmp_path, text))
-    assert "grid.controller[1]: mode bisect: controller 'pid' has no robust gain k" in msg
+    assert "grid.controller[1]: mode bisect: controller 'pid' has no robust gain" in msg
     assert "kappa* and the UIF are undefined for it" in msg
     msg = error(write(tmp_path, BASE.replace("draws: 4", "draws: 4\nmode: bisect").replace("chunk: 2", "chunk: 3")))
     assert "chunk: mode bisect needs every draw of a cell in one part" in msg and "chunk >= draws = 4, got 3" in msg
+
+
+def test_simulate_refuses_a_kappa_axis_a_controller_would_ignore(tmp_path):
+    msg = error(write(tmp_path, BASE + "  controller: [smc, pid]\n  kappa: [1, 4]\n"))
+    assert "grid.kappa: controller 'pid' has no robust gain, so kappa = 4.0 would be ignored" in msg
+    ok = BASE + "  controller: [smc, pid]\n  kappa: [1]\n"  # kappa 1 changes nothing: allowed
+    assert sweep.load(write(tmp_path, ok, "ok.yaml"))["grid"]["kappa"] == [1.0]
+    zipped = BASE + "zip:\n  controller: [smc, pid]\n  kappa: [4, 1]\n"  # zip pairs them: smc at 4, pid at 1
+    assert sweep.load(write(tmp_path, zipped, "zip.yaml"))["zip"]["kappa"] == [4.0, 1.0]
 
 
 SENS = """\

@@ -1,6 +1,8 @@
 """Controllers: one interface, two feedback laws, one allocation.
 
-Each controller module provides ``init(model) -> cstate`` and
+Each controller is one module of this package that declares ``INTERFACE`` (below; it is
+registered under its module name at import, docs/EXTENDING.md): its gains, its robust gain (or
+None), ``init(model) -> cstate`` and
 ``wrench(model, cstate, x, ref, dt_c, saturated) -> (cstate, body wrench (6,))`` (``saturated``:
 an actuator was clamped during the last control period, for anti-windup); the allocation
 v = G_b^+ wrench and the inverse map v -> u are shared (``step``). The allocation is an option of
@@ -8,6 +10,8 @@ both controllers (``bounded.ALLOCATIONS``): 'min_norm' (the paper's, default), '
 the actuator ranges) or 'bounded_rate' (also within the rate limits over one control period)."""
 from __future__ import annotations
 
+import importlib
+import pkgutil
 from typing import NamedTuple
 
 import jax
@@ -16,11 +20,30 @@ import numpy as np
 
 from .. import configs, defaults as D
 from ..params import Params, default_params
-from . import allocation, bounded, pid, smc
+from . import allocation, bounded
 from .bounded import ALLOCATIONS as ALLOCATIONS, get_allocation as get_allocation
 
-CONTROLLERS = {"smc": smc, "pid": pid}
-GAINS = {"smc": smc.SMCGains, "pid": pid.PIDGains}
+CONTROLLERS: dict = {}  # name -> controller module (``register``)
+ALIASES = {"pid_based": "pid", "sliding_mode": "smc"}
+INTERFACE = ("Gains", "DEFAULT_GAINS", "ROBUST_GAIN", "init", "wrench")
+"""What a controller module declares (docs/EXTENDING.md): ``Gains``, a NamedTuple of gain arrays of
+any shape; ``DEFAULT_GAINS`` {name: value} (the value's shape is the gain's); ``ROBUST_GAIN``, the
+name of the (6,) gain that bisection scales by kappa (the UIF is its ratio), or None;
+``init(model) -> cstate``; ``wrench(model, cstate, x, ref, dt_c, saturated) -> (cstate, w_b (6,))``.
+Optional: ``POSITIVE`` and ``SWITCHES``, names of gains that must be > 0 or 0/1."""
+
+
+def register(name: str, module, aliases=()):
+    """Add controller ``module`` under ``name`` (one file per controller: it calls this at import)."""
+    missing = [a for a in INTERFACE if not hasattr(module, a)]
+    if missing:
+        raise ValueError(f"controller {name!r} does not declare {missing} (see control.INTERFACE)")
+    rg = module.ROBUST_GAIN
+    if rg is not None and (rg not in module.Gains._fields or np.shape(module.DEFAULT_GAINS[rg]) not in ((), (6,))):
+        raise ValueError(f"controller {name!r}: ROBUST_GAIN {rg!r} must name a gain of 6 channels (or None)")
+    CONTROLLERS[name] = module
+    ALIASES.update({a: name for a in aliases})
+    return module
 
 
 class ControlModel(NamedTuple):
@@ -32,39 +55,54 @@ class ControlModel(NamedTuple):
     bounded: bounded.BoundedModel | None = None  # the bounds the allocation knows (None: min-norm only)
 
 
+for _info in pkgutil.iter_modules(__path__):  # every module of this package that declares ROBUST_GAIN
+    _mod = importlib.import_module(f"{__name__}.{_info.name}")
+    if hasattr(_mod, "ROBUST_GAIN"):
+        register(_info.name, _mod)
+
+
 def get_controller(kind: str):
     key = str(kind).strip().lower().replace("-", "_")
-    key = {"pid_based": "pid", "sliding_mode": "smc"}.get(key, key)
+    key = ALIASES.get(key, key)
     if key not in CONTROLLERS:
         raise ValueError(f"unknown controller {kind!r}; expected one of {sorted(CONTROLLERS)}")
     return key
 
 
+def robust_gain(kind: str):
+    """The name of controller ``kind``'s robust gain (scaled by kappa in bisection), or None."""
+    return CONTROLLERS[get_controller(kind)].ROBUST_GAIN
+
+
 def make_gains(kind: str, overrides: dict | None = None, dtype=jnp.float32, robust: bool = True):
-    """Gains of controller ``kind`` (defaults filled, validated). ``robust=False`` sets the SMC's k to 0."""
+    """Gains of controller ``kind`` (defaults filled, validated; each gain has its default's shape,
+    and a single number fills it). ``robust=False`` sets the robust gain (``ROBUST_GAIN``) to 0."""
     kind = get_controller(kind)
     mod = CONTROLLERS[kind]
+    fields = mod.Gains._fields
     overrides = dict(overrides or {})
-    unknown = set(overrides) - set(GAINS[kind]._fields)
+    unknown = set(overrides) - set(fields)
     if unknown:
-        raise ValueError(f"unknown {kind} gain(s) {sorted(unknown)}; expected some of {list(GAINS[kind]._fields)}")
+        raise ValueError(f"unknown {kind} gain(s) {sorted(unknown)}; expected some of {list(fields)}")
     vals = {}
-    for name in GAINS[kind]._fields:
+    for name in fields:
         raw = overrides.get(name, mod.DEFAULT_GAINS[name])
+        shape = np.shape(mod.DEFAULT_GAINS[name])
         a = np.asarray(raw, dtype=float)
-        a = np.broadcast_to(a, (6,)).copy() if a.ndim == 0 else a
-        if a.shape != (6,) or not np.all(np.isfinite(a)):
-            raise ValueError(f"{kind} gain {name!r} must be a finite number or 6 numbers, got {raw!r}")
+        a = np.broadcast_to(a, shape).copy() if a.ndim == 0 else a
+        if a.shape != shape or not np.all(np.isfinite(a)):
+            raise ValueError(f"{kind} gain {name!r} must be a finite number or {int(np.prod(shape))} numbers, "
+                             f"got {raw!r}")
         if name in getattr(mod, "SWITCHES", ()) and not np.all((a == 0) | (a == 1)):
             raise ValueError(f"{kind} gain {name!r} is a switch: true/false or 1/0 per channel, got {raw!r}")
-        if name in mod.POSITIVE and not np.all(a > 0):
+        if name in getattr(mod, "POSITIVE", ()) and not np.all(a > 0):
             raise ValueError(f"{kind} gain {name!r} must be positive, got {a.tolist()}")
         if not np.all(a >= 0):
             raise ValueError(f"{kind} gain {name!r} must be non-negative, got {a.tolist()}")
         vals[name] = jnp.asarray(a, dtype=dtype)
-    if kind == "smc" and not robust:
-        vals["k"] = jnp.zeros(6, dtype=dtype)
-    return GAINS[kind](**vals)
+    if mod.ROBUST_GAIN is not None and not robust:
+        vals[mod.ROBUST_GAIN] = jnp.zeros_like(vals[mod.ROBUST_GAIN])
+    return mod.Gains(**vals)
 
 
 def control_model(cfg, nominal: Params, gains, limits=None, du=None) -> ControlModel:
@@ -88,7 +126,7 @@ def step_limited(cfg, kind: str, model: ControlModel, cstate, x, ref, dt_c, satu
     u_mn = configs.inverse(cfg, v_star)
     bm = model.bounded
     if alloc == "min_norm":
-        act = None if bm is None or u_prev is None else bounded.activity(cfg, bm, u_mn, u_prev)
+        act = None if bm is None or u_prev is None else bounded.activity(cfg, bm, u_mn, u_prev, v_star)
         return cstate, u_mn, act
     if bm is None:
         raise ValueError(f"allocation {alloc!r} needs the actuator limits: build the model with "
@@ -114,7 +152,8 @@ class Controller:
         self.cfg = configs.get_config(cfg) if isinstance(cfg, str) else cfg
         configs.require_full_rank(self.cfg, f"the {self.kind} controller")
         nominal = default_params(jax.dtypes.canonicalize_dtype(jnp.float64)) if nominal is None else nominal
-        g = gains if isinstance(gains, GAINS[self.kind]) else make_gains(self.kind, gains, nominal.m.dtype, robust)
+        mod = CONTROLLERS[self.kind]
+        g = gains if isinstance(gains, mod.Gains) else make_gains(self.kind, gains, nominal.m.dtype, robust)
         if self.allocation != "min_norm" and limits is None:
             from ..setup import default_limits
 

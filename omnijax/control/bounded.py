@@ -7,9 +7,10 @@ gamma_1 = 166.5 deg, clamped to 90 deg, diverges). Here the bounds are mapped in
 
     C_n = { v_n : omega_lo <= |v_n|^(1/2) <= omega_hi,  servo angles of v_n within [lo, hi] }
 
-per rotor n (v_n = omega_n^2 R_n^T e_z: (a_n, c_n) for 8 inputs, (a_n, b_n, c_n) for 12), and
+per rotor n (v_n = omega_n^2 R_n^T e_z: (a_n, c_n) for 8 inputs, (a_n, b_n, c_n) for 12, the
+scalar omega_n^2 for a fixed rotor), and
 
-    v = argmin ||v||^2  subject to  G_b v = w,  v in C = C_1 x ... x C_4            (1)
+    v = argmin ||v||^2  subject to  G_b v = w,  v in C = C_1 x ... x C_N            (1)
 
 is the allocation. C_n is a closed convex set for ranges of at most +-90 deg and omega_lo = 0 (the
 defaults). Its projection P_C is per rotor and in closed form:
@@ -162,19 +163,23 @@ def _radius_jac(D, k, clipped, unit):
 
 def project_jac(cfg, v, lo, hi):
     """(P_C(v), rotor Jacobians): each rotor's block of v into its bounds (closed form, module
-    docstring); the Jacobian per rotor is a nested list of (4,) arrays, (2, 2) or (3, 3)."""
-    r_lo, r_hi = lo[0:4] ** 2, hi[0:4] ** 2
-    if cfg.nv == 8:
-        a, c, reg, e = _wedge(v[0:4], v[4:8], lo[4:8], hi[4:8])
+    docstring); the Jacobian per rotor is a nested list of (N,) arrays, (1, 1), (2, 2) or (3, 3).
+    A fixed rotor's block is v_n = omega_n^2 alone: C_n is the interval [omega_lo^2, omega_hi^2]."""
+    n = cfg.n_rotors
+    r_lo, r_hi = lo[0:n] ** 2, hi[0:n] ** 2
+    if cfg.nv == n:
+        return jnp.clip(v, r_lo, r_hi), [[((v >= r_lo) & (v <= r_hi)).astype(v.dtype)]]
+    if cfg.nv == 2 * n:
+        a, c, reg, e = _wedge(v[0:n], v[n:2 * n], lo[n:2 * n], hi[n:2 * n])
         (a, c), k, clipped, unit = _radius([a, c], r_lo, r_hi)
         return jnp.concatenate([a, c]), _radius_jac(_wedge_jac(reg, e), k, clipped, unit)
-    a, b, c = v[0:4], v[4:8], v[8:12]
-    b, c, reg, e = _wedge(b, c, lo[8:12], hi[8:12])  # gamma = atan2(b, c)
+    a, b, c = v[0:n], v[n:2 * n], v[2 * n:3 * n]
+    b, c, reg, e = _wedge(b, c, lo[2 * n:3 * n], hi[2 * n:3 * n])  # gamma = atan2(b, c)
     rbc = jnp.sqrt(b * b + c * c)
-    a, rbc_new, _, _ = _wedge(a, rbc, lo[4:8], hi[4:8])  # beta = atan2(a, |(b, c)|); void at +-90 deg
+    a, rbc_new, _, _ = _wedge(a, rbc, lo[n:2 * n], hi[n:2 * n])  # beta = atan2(a, |(b, c)|); void at +-90 deg
     rbc_new = jnp.maximum(rbc_new, 0.0)
     # Direction of (b, c): kept, or (where it vanished) the gamma-range point nearest gamma = 0.
-    g0 = jnp.clip(0.0, lo[8:12], hi[8:12])
+    g0 = jnp.clip(0.0, lo[2 * n:3 * n], hi[2 * n:3 * n])
     has = rbc > 0
     sb = jnp.where(has, b / jnp.where(has, rbc, 1.0), jnp.sin(g0))
     cb = jnp.where(has, c / jnp.where(has, rbc, 1.0), jnp.cos(g0))
@@ -200,11 +205,12 @@ def shortest_path(cfg, u, u_prev, lo, hi):
     """Servo angles moved by a multiple of 2 pi to the value nearest the previous command
     where that value lies in [lo, hi]; speeds untouched. With ranges of at most +-180 deg this
     changes nothing; with wider ranges a command crossing +-180 deg turns the short way."""
-    ang, prev = u[4:], u_prev[4:]
+    s = cfg.servos
+    ang, prev = u[s], u_prev[s]
     two_pi = 2.0 * jnp.pi
     near = ang + jnp.round((prev - ang) / two_pi) * two_pi  # whole turns only: ang itself when k = 0
-    ok = (near >= lo[4:]) & (near <= hi[4:])
-    return jnp.concatenate([u[0:4], jnp.where(ok, near, ang)])
+    ok = (near >= lo[s]) & (near <= hi[s])
+    return jnp.concatenate([u[cfg.omega], jnp.where(ok, near, ang)])
 
 
 class Activity(NamedTuple):
@@ -214,9 +220,18 @@ class Activity(NamedTuple):
     rate: jnp.ndarray  # a change from the previous command beyond rate x dt_c
 
 
-def activity(cfg, bm: BoundedModel, u_mn, u_prev) -> Activity:
-    """Range and rate activity of the min-norm command ``u_mn`` (PX4-style saturation flags)."""
+def representable(cfg, v):
+    """True where u = inverse(v) reproduces v: always with servos (atan2 reaches every direction);
+    fixed rotors cannot thrust backwards, so there v_n >= 0 on every rotor."""
+    return jnp.bool_(True) if cfg.n_servos else jnp.all(v >= 0.0)
+
+
+def activity(cfg, bm: BoundedModel, u_mn, u_prev, v_star=None) -> Activity:
+    """Range and rate activity of the min-norm command ``u_mn`` = inverse(``v_star``) (PX4-style
+    saturation flags); a fixed rotor asked for negative thrust counts as out of range."""
     rng = jnp.any((u_mn < bm.lo) | (u_mn > bm.hi))
+    if v_star is not None:
+        rng = rng | ~representable(cfg, v_star)
     rate = jnp.any(jnp.abs(u_mn - u_prev) > bm.du)
     return Activity(rng, rate)
 
@@ -240,8 +255,9 @@ def solve(cfg, bm: BoundedModel, v_star, lo, hi, iterations: int = ITERATIONS):
 
 
 def _cols(cfg, G):
-    """G (6, nv) split into the per-component column blocks (6, 4): (a, c) or (a, b, c)."""
-    return [G[:, 4 * i:4 * i + 4] for i in range(cfg.nv // 4)]
+    """G (6, nv) split into the per-component column blocks (6, N): (v), (a, c) or (a, b, c)."""
+    n = cfg.n_rotors
+    return [G[:, n * i:n * i + n] for i in range(cfg.nv // n)]
 
 
 def solve_newton(cfg, bm: BoundedModel, w_s, lo, hi, iterations: int = NEWTON_STEPS):
@@ -272,7 +288,7 @@ def solve_newton(cfg, bm: BoundedModel, w_s, lo, hi, iterations: int = NEWTON_ST
     def jac(D):  # G~ D G~^T + eps I, D block-diagonal per rotor
         J = eps * jnp.eye(n, dtype=G.dtype)
         for j, Gj in enumerate(Gc):
-            GDj = sum(Gi * D[i][j][None, :] for i, Gi in enumerate(Gc))  # (6, 4)
+            GDj = sum(Gi * D[i][j][None, :] for i, Gi in enumerate(Gc))  # (6, N)
             J = J + (GDj[:, None, :] * Gj[None, :, :]).sum(axis=-1)
         return J
 
@@ -297,12 +313,12 @@ def allocate(cfg, bm: BoundedModel, v_star, w_s, u_prev, use_rate: bool, iterati
     u_prev +- du in the bounds."""
     lo, hi = bm.lo, bm.hi
     u_mn = configs.inverse(cfg, v_star)
-    act = activity(cfg, bm, u_mn, u_prev)
+    act = activity(cfg, bm, u_mn, u_prev, v_star)
     if use_rate:
         lo = jnp.maximum(lo, u_prev - bm.du)
         hi = jnp.maximum(jnp.minimum(hi, u_prev + bm.du), lo)  # a previous command outside the range: the range wins
     u_free = shortest_path(cfg, u_mn, u_prev, lo, hi)
-    free = jnp.all((u_free >= lo) & (u_free <= hi))
+    free = jnp.all((u_free >= lo) & (u_free <= hi)) & representable(cfg, v_star)
     x = solve_newton(cfg, bm, w_s, lo, hi, iterations)
     u_bnd = jnp.clip(shortest_path(cfg, configs.inverse(cfg, x), u_prev, lo, hi), lo, hi)
     return jnp.where(free, u_free, u_bnd), act

@@ -27,7 +27,9 @@ class PIDGains(NamedTuple):
 
 
 DEFAULT_GAINS = dict(kP=(36.0, 36.0, 36.0, 4.0, 4.0, 6.0), kD=(12.0, 12.0, 12.0, 0.4, 0.4, 0.6),
-                     kI=(10.0, 10.0, 10.0, 4.0, 4.0, 6.0), anti_windup=1.0)
+                     kI=(10.0, 10.0, 10.0, 4.0, 4.0, 6.0), anti_windup=(1.0,) * 6)
+Gains = PIDGains
+ROBUST_GAIN = None  # no sliding-mode switching gain: bisection (the UIF) is undefined for it
 POSITIVE = ("kP", "kD")
 SWITCHES = ("anti_windup",)
 

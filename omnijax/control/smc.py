@@ -18,6 +18,8 @@ class SMCGains(NamedTuple):
     sigma: jnp.ndarray  # (6,) boundary-layer sharpness, s/m and s/rad
 
 
+Gains = SMCGains
+ROBUST_GAIN = "k"  # bisection scales k by kappa: the UIF is a ratio of k (NOTES 6)
 DEFAULT_GAINS = dict(lam=(2.0, 2.0, 2.0, 4.0, 4.0, 4.0), k=(1.0, 1.0, 1.0, 2.0, 2.0, 2.0), sigma=(10.0,) * 6)
 POSITIVE = ("lam", "sigma")
 

@@ -270,6 +270,13 @@ def _check_modes(source, raw, sweep):
             _fail(source, "chunk", f"mode bisect needs every draw of a cell in one part (the certificate and the "
                                    f"held-out check are statements about all of them): expected chunk >= draws = "
                                    f"{sweep['draws']}, got {sweep['chunk']}")
+    for sec, axes in sections:  # a kappa axis scales the robust gain: a controller without one would ignore it
+        kappas, ctrls = axes.get("kappa", []), axes.get("controller", [])
+        pairs = zip(ctrls, kappas) if sec == "zip" else ((c, k) for c in ctrls for k in kappas)
+        for i, (c, k) in enumerate(pairs):
+            if k != 1 and not core.has_robust_gain(c):
+                _fail(source, f"{sec}.kappa", f"controller {c!r} has no robust gain, so kappa = {k!r} would be "
+                                              "ignored; drop the kappa axis for it or fly controller 'smc'")
     if mode != "sensitivity":
         return
     sets = [(f"{sec}.perturbations[{i}]", v) for sec, axes in sections

@@ -186,6 +186,7 @@ def plot(c: Comparison, path: str) -> str:
 
     mj, oj = c.mujoco, c.omnijax
     nu = mj.u.shape[1]
+    n_r = mujoco_model.airframe(c.config).n_rotors
     fig, ax = plt.subplots(4, 3, figsize=(15, 13), constrained_layout=True)
     names = ["X (m)", "Y (m)", "Z (m)", "phi (deg)", "theta (deg)", "psi (deg)"]
     tref = mj.t[:: max(1, len(mj.t) // 3000)][: len(c.ref)]
@@ -199,18 +200,18 @@ def plot(c: Comparison, path: str) -> str:
         a.grid(alpha=0.3)
     ax[0, 0].legend(fontsize=8)
     a = ax[2, 0]
-    for n in range(4):
+    for n in range(n_r):
         a.plot(oj.t, oj.u[:, n], f"C{n}", lw=2, alpha=0.6)
         a.plot(mj.t, mj.u[:, n], f"C{n}--", lw=1)
     a.set_ylabel("omega_n (rad/s)  solid: omnijax, dashed: MuJoCo")
-    for a, lo in ((ax[2, 1], 4), (ax[2, 2], 8)):
+    for a, lo, angle in ((ax[2, 1], n_r, "beta_n"), (ax[2, 2], 2 * n_r, "gamma_n")):
         if lo >= nu:
             a.axis("off")
             continue
-        for n in range(4):
+        for n in range(n_r):
             a.plot(oj.t, np.degrees(oj.u[:, lo + n]), f"C{n}", lw=2, alpha=0.6)
             a.plot(mj.t, np.degrees(mj.u[:, lo + n]), f"C{n}--", lw=1)
-        a.set_ylabel(("beta_n" if lo == 4 else "gamma_n") + " (deg)")
+        a.set_ylabel(f"{angle} (deg)")
     for a in ax[2]:
         a.grid(alpha=0.3)
     ax[3, 0].semilogy(mj.t, np.linalg.norm(mj.x[:, 0:3] - oj.x[:, 0:3], axis=1) + 1e-16)
@@ -238,7 +239,7 @@ def plot(c: Comparison, path: str) -> str:
 @precision.float64
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--config", default="hedral", help="hedral, tilt, tilt_hedral or all")
+    ap.add_argument("--config", default="hedral", help="hedral, tilt, tilt_hedral, hexarotor or all")
     ap.add_argument("--duration", type=float, default=None, help="s (default 30; --gyroscopic: 10)")
     ap.add_argument("--dt", type=float, default=1e-3)
     ap.add_argument("--out", default="results/mujoco")
@@ -255,7 +256,7 @@ def main(argv=None):
     g.add_argument("--refine", action="store_true",
                    help="also the tolerance study: both engines at dt and dt/4 (about 5x longer)")
     a = ap.parse_args(argv)
-    names = list(mujoco_model.HINGES) if a.config == "all" else [a.config]
+    names = [n for n in configs.CONFIGS if configs.rank(configs.CONFIGS[n]) == 6] if a.config == "all" else [a.config]
     if a.gyroscopic:
         return _main_gyroscopic(a, names)
     a.duration = 30.0 if a.duration is None else a.duration

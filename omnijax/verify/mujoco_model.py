@@ -10,9 +10,11 @@ Model
 -----
 * ``body`` on a free joint. Its frame origin is the CoG (``inertial pos="0 0 0"``), mass m,
   diagonal inertia J. Frame axes = the paper's body axes xyz.
-* One rotor body per arm at r_1=[l,0,e], r_2=[-l,0,e], r_3=[0,-l,e], r_4=[0,l,e] (the thrust
-  point), on one hinge (Hedral, Tilt) or two nested hinges (Tilt-Hedral), with negligible
-  mass and inertia.
+* One rotor body per arm at r_n = [l arms_n, e] (the thrust point; the paper's four:
+  r_1=[l,0,e], r_2=[-l,0,e], r_3=[0,-l,e], r_4=[0,l,e]), on one hinge (Hedral, Tilt) or two
+  nested hinges (Tilt-Hedral), or rotated by constant angles without a hinge (a fixed-tilt
+  airframe), with negligible mass and inertia. The chain is read from the airframe's
+  definition of R_n (``Configuration.rotations``, its arms and spins): nothing else of it.
 * Hinge axes. The paper's rotations are passive: Rx(a) = [[1,0,0],[0,c,s],[0,-s,c]] is the
   transpose of the active rotation about x by a, so the rotor frame's orientation in body
   coordinates is R_n^T, and its z axis R_n^T e_z. A MuJoCo hinge rotates its child actively,
@@ -52,6 +54,7 @@ These are written here in numpy, independently of ``omnijax.frames``.
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -61,25 +64,35 @@ try:  # MuJoCo is optional for omnijax as a whole
 except ImportError:  # pragma: no cover
     mujoco = None
 
-ARMS = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, -1.0], [0.0, 1.0]])  # r_n = [l*ARMS[n], e]
-DRAG_SIGN = (-1.0, 1.0, -1.0, 1.0)  # eq. (tau tot)
 _AXIS = {"x": "1 0 0", "y": "0 1 0", "z": "0 0 1"}
 
-# Hinge chain of each rotor, outermost first: (axis, angle name). From the paper's R_n:
-# R_n = R_a1(q1) R_a2(q2)  =>  R_n^T = Act_a2(q2) Act_a1(q1): outer hinge a2, inner a1.
-HINGES = {
-    "hedral": ((("y", "beta"),),) * 2 + ((("x", "beta"),),) * 2,
-    "tilt": ((("x", "beta"),),) * 2 + ((("y", "beta"),),) * 2,
-    "tilt_hedral": ((("x", "gamma"), ("y", "beta")),) * 2 + ((("y", "gamma"), ("x", "beta")),) * 2,
-}
+
+def airframe(cfg):
+    """The registered airframe ``cfg`` (a name or a Configuration), fully actuated."""
+    from .. import configs
+
+    c = configs.get_config(getattr(cfg, "name", cfg))
+    if _rank(c) < 6:
+        full = sorted(n for n, k in configs.CONFIGS.items() if configs.rank(k) == 6)
+        raise ValueError(f"no MuJoCo model for configuration {c.name!r} (under-actuated); fully-actuated ones: {full}")
+    return c
+
+
+@functools.cache
+def _rank(cfg) -> int:
+    from .. import configs
+
+    return configs.rank(cfg)
 
 
 def config_name(cfg) -> str:
-    name = getattr(cfg, "name", cfg)
-    key = str(name).strip().lower().replace("-", "_").replace(" ", "_")
-    if key not in HINGES:
-        raise ValueError(f"no MuJoCo model for configuration {name!r}; fully-actuated ones: {sorted(HINGES)}")
-    return key
+    return airframe(cfg).name
+
+
+def hinges(cfg) -> tuple:
+    """Per rotor, its chain outermost first: (axis, angle name or constant angle). From the
+    paper's R_n: R_n = R_a1(q1) R_a2(q2)  =>  R_n^T = Act_a2(q2) Act_a1(q1): outer a2, inner a1."""
+    return tuple(tuple(reversed(seq)) for seq in airframe(cfg).rotations)
 
 
 def _f(x) -> str:
@@ -97,14 +110,16 @@ def _pvals(params) -> dict:
 def build_mjcf(cfg, params, *, timestep: float = 1e-3, rotor_mass: float = 1e-12,
                rotor_inertia: float = 1e-14, armature: float = 1e4, spinning_rotors: bool = False,
                spin_inertia: float | None = None, spin_armature: float = 0.0) -> str:
-    """MJCF text of configuration ``cfg`` ('hedral', 'tilt', 'tilt_hedral' or a Configuration).
+    """MJCF text of configuration ``cfg`` ('hedral', 'tilt', 'tilt_hedral', 'hexarotor' or a Configuration).
 
     ``spinning_rotors``: below each servo carrier ``rotor{n}`` a propeller body ``prop{n}`` on a
     hinge ``spin{n}`` about the rotor axis (local z), inertia ``spin_inertia`` (default
     params.J_r) about it, holding the thrust site (see ``SpinningRotorPlant``). MJCF requires
     A + B >= C, so the file gives the thin-disc inertia (J_r/2, J_r/2, J_r);
     ``SpinningRotorPlant`` then sets the transverse entries in the compiled model."""
-    name = config_name(cfg)
+    frame = airframe(cfg)
+    name = frame.name
+    arms = np.asarray(frame.arms, dtype=np.float64)
     p = _pvals(params)
     if spinning_rotors:
         j_spin = float(np.asarray(params.J_r if spin_inertia is None else spin_inertia, dtype=np.float64))
@@ -120,17 +135,25 @@ def build_mjcf(cfg, params, *, timestep: float = 1e-3, rotor_mass: float = 1e-12
     rotor_inertial = (f'<inertial pos="0 0 0" mass="{_f(rotor_mass)}" '
                       f'diaginertia="{_f(rotor_inertia)} {_f(rotor_inertia)} {_f(rotor_inertia)}"/>')
     bodies = []
-    for n, chain in enumerate(HINGES[name]):
-        pos = np.array([l * ARMS[n, 0], l * ARMS[n, 1], e])
+    for n, chain in enumerate(hinges(frame)):
+        pos = np.array([l * arms[n, 0], l * arms[n, 1], e])
         open_tags, close_tags = [], []
         for k, (axis, ang) in enumerate(chain):
             bpos = " ".join(_f(c) for c in pos) if k == 0 else "0 0 0"
             last = k == len(chain) - 1
-            bname = f"rotor{n + 1}" if last else f"rotor{n + 1}_{ang}"
+            servo = isinstance(ang, str)
+            bname = f"rotor{n + 1}" if last else f"rotor{n + 1}_{ang if servo else k}"
+            if servo:
+                joint = (f'<joint name="{ang}{n + 1}" type="hinge" axis="{_AXIS[axis]}" armature="{_f(armature)}" '
+                         f'damping="0" frictionloss="0" limited="false"/>')
+                quat = ""
+            else:  # a constant rotation: the active rotation about the axis, as a quaternion
+                joint = ""
+                q = np.zeros(4)
+                q[0], q["xyz".index(axis) + 1] = np.cos(float(ang) / 2), np.sin(float(ang) / 2)
+                quat = f' quat="{" ".join(_f(c) for c in q)}"'
             open_tags.append(
-                f'<body name="{bname}" pos="{bpos}">'
-                f'<joint name="{ang}{n + 1}" type="hinge" axis="{_AXIS[axis]}" armature="{_f(armature)}" '
-                f'damping="0" frictionloss="0" limited="false"/>{rotor_inertial}'
+                f'<body name="{bname}" pos="{bpos}"{quat}>{joint}{rotor_inertial}'
                 + (f'<site name="thrust{n + 1}" pos="0 0 0"/>' if last and not spinning_rotors else "")
             )
             close_tags.append("</body>")
@@ -145,8 +168,8 @@ def build_mjcf(cfg, params, *, timestep: float = 1e-3, rotor_mass: float = 1e-12
         bodies.append("".join(open_tags) + "".join(close_tags))
     actuators = "\n    ".join(
         f'<motor name="prop{n + 1}" site="thrust{n + 1}" ctrllimited="false" forcelimited="false" '
-        f'gear="0 0 1 0 0 {_f(DRAG_SIGN[n] * ratio)}"/>'
-        for n in range(4)
+        f'gear="0 0 1 0 0 {_f(-frame.spin[n] * ratio)}"/>'  # drag opposes the spin (eq. tau tot)
+        for n in range(frame.n_rotors)
     )
     body_sep = "\n      "
     return f"""<mujoco model="omnijax_{name}">
@@ -262,18 +285,27 @@ class MujocoPlant:
         return cls(name, model, mujoco.MjData(model), float(np.asarray(params.k_f)))
 
     # -- indices
+    @functools.cached_property
+    def frame(self):
+        return airframe(self.cfg_name)
+
     @property
     def nu(self) -> int:
-        return 12 if self.cfg_name == "tilt_hedral" else 8
+        return self.frame.nv
+
+    @property
+    def n_rotors(self) -> int:
+        return self.frame.n_rotors
 
     def hinge_addr(self):
-        """[(qpos adr, dof adr, index into u)] for every hinge."""
-        out = []
-        for n, chain in enumerate(HINGES[self.cfg_name]):
+        """[(qpos adr, dof adr, index into u)] for every hinge (u = [omega, beta(, gamma)])."""
+        out, n_r = [], self.n_rotors
+        for n, chain in enumerate(hinges(self.frame)):
             for _, ang in chain:
-                j = self.model.joint(f"{ang}{n + 1}")
-                idx = (4 if ang == "beta" else 8) + n
-                out.append((int(j.qposadr[0]), int(j.dofadr[0]), idx))
+                if isinstance(ang, str):
+                    j = self.model.joint(f"{ang}{n + 1}")
+                    idx = n_r * (1 + ("beta", "gamma").index(ang)) + n
+                    out.append((int(j.qposadr[0]), int(j.dofadr[0]), idx))
         return out
 
     # -- state
@@ -306,7 +338,7 @@ class MujocoPlant:
         for qadr, dadr, idx in self.hinge_addr():
             self.data.qpos[qadr] = u[idx]
             self.data.qvel[dadr] = 0.0
-        self.data.ctrl[:] = self.k_f * u[0:4] ** 2
+        self.data.ctrl[:] = self.k_f * u[0:self.n_rotors] ** 2
 
     def accelerations(self, x, u) -> np.ndarray:
         """x_ddot (6,) = [X'', Y'', Z'', phi'', theta'', psi''] from mj_forward at (x, u)."""
@@ -330,25 +362,22 @@ class MujocoPlant:
         mujoco.mj_step(self.model, self.data)
 
     def rotor_axes_world(self) -> np.ndarray:
-        """(4, 3) z axes of the rotor frames in world coordinates (after mj_kinematics)."""
-        return np.stack([self.data.site(f"thrust{n + 1}").xmat.reshape(3, 3)[:, 2] for n in range(4)])
+        """(N, 3) z axes of the rotor frames in world coordinates (after mj_kinematics)."""
+        return np.stack([self.data.site(f"thrust{n + 1}").xmat.reshape(3, 3)[:, 2] for n in range(self.n_rotors)])
 
     def rotor_axes_body(self) -> np.ndarray:
-        """(4, 3) z axes of the rotor frames in body coordinates: should equal R_n^T e_z."""
+        """(N, 3) z axes of the rotor frames in body coordinates: should equal R_n^T e_z."""
         Rb = self.data.body("body").xmat.reshape(3, 3)
         return self.rotor_axes_world() @ Rb  # rows: Rb^T a
 
     def rotor_positions_body(self) -> np.ndarray:
         Rb = self.data.body("body").xmat.reshape(3, 3)
         x0 = self.data.body("body").xpos
-        return np.stack([(self.data.site(f"thrust{n + 1}").xpos - x0) @ Rb for n in range(4)])
+        return np.stack([(self.data.site(f"thrust{n + 1}").xpos - x0) @ Rb for n in range(self.n_rotors)])
 
 
 # ---------------------------------------------------------------------------------------
 # Spinning rotors and moving servos (the gyroscopic reaction computed by MuJoCo)
-
-SPIN_SIGN = tuple(-s for s in DRAG_SIGN)  # rotor n spins about +s_n z_n: its drag torque opposes the spin
-
 
 class LagSegment:
     """The exact first-order lag over one control period: command ``u_c`` held from ``t0``,
@@ -445,7 +474,8 @@ class SpinningRotorPlant(MujocoPlant):
         j_spin = float(np.asarray(params.J_r, dtype=np.float64))
         model = build_model(name, params, spinning_rotors=True, armature=armature, **kw)
         t_in = j_spin / 2 if transverse_inertia == "disc" else float(transverse_inertia)
-        for n in range(4):
+        n_r = airframe(name).n_rotors
+        for n in range(n_r):
             b = model.body(f"prop{n + 1}")
             if not np.allclose(model.body_iquat[b.id], [1, 0, 0, 0]):
                 raise RuntimeError("propeller inertia frame is not the body frame")
@@ -453,7 +483,7 @@ class SpinningRotorPlant(MujocoPlant):
         out = cls(name, model, mujoco.MjData(model), float(np.asarray(params.k_f)), spin=spin)
         out.servos = tuple(out.hinge_addr())
         spins = []
-        for n in range(4):
+        for n in range(n_r):
             j = model.joint(f"spin{n + 1}")
             spins.append((int(j.qposadr[0]), int(j.dofadr[0]), n, int(model.body(f"prop{n + 1}").id)))
         out.spins = tuple(spins)
@@ -467,7 +497,7 @@ class SpinningRotorPlant(MujocoPlant):
         self._servo_u = np.array([idx for _, _, idx in self.servos], dtype=int)
         self._spin_dof = np.array([da for _, da, _, _ in self.spins], dtype=int)
         self._spin_body = [bid for _, _, _, bid in self.spins]
-        self._s = np.asarray(SPIN_SIGN)
+        self._s = np.asarray(self.frame.spin, dtype=np.float64)  # rotor n spins about +s_n z_n
         self._A = np.concatenate([self._servo_dof, self._spin_dof])
         nv, na = self.model.nv, len(self._A)
         K = np.zeros((nv + na, nv + na))
@@ -502,25 +532,25 @@ class SpinningRotorPlant(MujocoPlant):
             d.qvel[da] = yd[idx]
         for qa, da, n, _ in self.spins:
             d.qpos[qa] = np.mod(d.qpos[qa], 2 * np.pi)
-            d.qvel[da] = SPIN_SIGN[n] * y[n]
+            d.qvel[da] = self._s[n] * y[n]
         if self.spin == "absolute":
             mujoco.mj_kinematics(m, d)
             mujoco.mj_comPos(m, d)
             for _, da, n, bid in self.spins:
                 a, jacr = self._axis_rate_row(bid)
                 d.qvel[da] = 0.0
-                d.qvel[da] = SPIN_SIGN[n] * y[n] - a @ (jacr @ d.qvel)  # a . (spin hinge axis) = 1
+                d.qvel[da] = self._s[n] * y[n] - a @ (jacr @ d.qvel)  # a . (spin hinge axis) = 1
 
     def _callback(self, m, d) -> None:
         y, yd, ydd = self.prescription.at(d.time)
-        d.ctrl[:] = self.k_f * y[0:4] ** 2
+        d.ctrl[:] = self.k_f * y[0:self.n_rotors] ** 2
         d.qfrc_applied[:] = 0.0
         mujoco.mj_fwdActuation(m, d)  # qfrc_actuator of this ctrl (MuJoCo recomputes the same next)
         nv, ns = m.nv, len(self._servo_dof)
         K, rhs = self._K, self._rhs
         rhs[:nv] = d.qfrc_passive + d.qfrc_actuator - d.qfrc_bias
         rhs[nv:nv + ns] = ydd[self._servo_u]  # servo hinges: qacc = y''
-        rhs[nv + ns:] = self._s * yd[0:4]  # spin: (hinge, or absolute axial) acceleration = s_n omega_n'
+        rhs[nv + ns:] = self._s * yd[0:self.n_rotors]  # spin: (hinge, or absolute axial) acceleration = s_n omega_n'
         if self.spin == "absolute":  # a . alpha_prop = a . (jacr qacc + sum_chain cdof_dot qvel) = s_n omega_n'
             for i, (bid, chain) in enumerate(zip(self._spin_body, self._chains)):
                 a, jacr = self._axis_rate_row(bid)
