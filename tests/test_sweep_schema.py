@@ -91,7 +91,8 @@ def test_draws_must_be_positive(tmp_path, n):
 
 def test_unknown_configuration(tmp_path):
     msg = error(write(tmp_path, BASE.replace("config: [hedral]", "config: [hedral, quadro]")))
-    assert "grid.config[1]: unknown configuration 'quadro'; expected one of ['half_tilt', 'hedral', 'hexarotor', 'tilt'," in msg
+    assert ("grid.config[1]: unknown configuration 'quadro'; expected one of "
+            "['half_tilt', 'hedral', 'hexarotor', 'tilt',") in msg
 
 
 def test_unknown_perturbation_kind(tmp_path):

@@ -273,7 +273,7 @@ def _check_modes(source, raw, sweep):
     for sec, axes in sections:  # a kappa axis scales the robust gain: a controller without one would ignore it
         kappas, ctrls = axes.get("kappa", []), axes.get("controller", [])
         pairs = zip(ctrls, kappas) if sec == "zip" else ((c, k) for c in ctrls for k in kappas)
-        for i, (c, k) in enumerate(pairs):
+        for c, k in pairs:
             if k != 1 and not core.has_robust_gain(c):
                 _fail(source, f"{sec}.kappa", f"controller {c!r} has no robust gain, so kappa = {k!r} would be "
                                               "ignored; drop the kappa axis for it or fly controller 'smc'")
