@@ -445,7 +445,8 @@ def perturbation_arg(text: str):
 
 def add_arguments(ap: argparse.ArgumentParser) -> None:
     """The options of ``omnijax simulate`` (no jax imported here)."""
-    ap.add_argument("--config", default=None, help=f"hedral, tilt, tilt_hedral (default {D.CONFIG})")
+    ap.add_argument("--config", default=None, help="airframe: hedral, tilt, tilt_hedral, hexarotor or one added "
+                                                   f"in omnijax/airframes (default {D.CONFIG})")
     ap.add_argument("--controller", default=None, help=f"smc or pid (default {D.CONTROLLER})")
     ap.add_argument("--maneuver", default=None, help=f"m1..m4 (default {D.MANEUVER})")
     ap.add_argument("--duration", type=float, default=None, help=f"s (default {D.DURATION:g})")
