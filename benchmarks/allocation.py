@@ -1,7 +1,9 @@
-"""Bound-aware allocation: accuracy and cost per step of each method, batch 4096, float32.
+"""Bound-aware allocation: accuracy and cost per step of each method, batch 4096, float32; and
+the cost of the full closed-loop step per allocation and per attitude representation.
 
     python3 benchmarks/allocation.py [--batch 4096] [--configs hedral,tilt,tilt_hedral] [--json FILE]
                                      [--rollout]      # also the full closed-loop step per allocation
+                                     [--attitudes euler,so3]  # ... and per attitude option (with --rollout)
 
 Workload: per draw, the wrench that holds a hover at an attitude drawn uniformly over the sphere
 of gravity directions (roll uniform, sin(pitch) uniform, yaw uniform), plus a random demand of up
@@ -141,14 +143,15 @@ def bench_config(name, batch, only=None):
     return rows
 
 
-def bench_rollout(batch, duration=0.1):
+def bench_rollout(batch, duration=0.1, attitudes=("euler",)):
     """Cost per closed-loop step (controller + allocation + one RK4 plant step with the actuator
-    model) per allocation: ``jit(vmap(rollout))`` on one device, Tilt-Hedral, SMC, maneuver 3."""
+    model) per allocation and attitude representation (``sim.attitude``): ``jit(vmap(rollout))``
+    on one device, Tilt-Hedral, SMC, maneuver 3."""
     from omnijax import perturbations
 
     out = []
-    for alloc in bounded.ALLOCATIONS:
-        sim = setup.make_sim("tilt_hedral", "smc", duration, allocation=alloc, eval_start=0.0)
+    for alloc, att in ((a, t) for t in attitudes for a in bounded.ALLOCATIONS):
+        sim = setup.make_sim("tilt_hedral", "smc", duration, allocation=alloc, eval_start=0.0, attitude=att)
         # bounded_rate: with the servo slew limit (150 deg/s) the allocation respects
         spec = [{"kind": "servo_delay"}] if alloc == "bounded_rate" else None
         cell = setup.make_inputs(sim, "m3", perturbations_spec=spec)
@@ -158,7 +161,8 @@ def bench_rollout(batch, duration=0.1):
             return jax.vmap(lambda k: rollout.rollout(sim, cell, jnp.float32(1.0), k)[0]["rms_pos"])(keys)
 
         sec, comp = timed(fly, cell, keys, runs=3, min_time=0.5)
-        rec = {"allocation": alloc, "batch": batch, "steps": sim.n_steps, "s_per_call": sec, "compile_s": comp,
+        rec = {"allocation": alloc, "attitude": att, "batch": batch, "steps": sim.n_steps, "s_per_call": sec,
+               "compile_s": comp,
                "ns_per_draw_step": sec / (batch * sim.n_steps) * 1e9,
                "cpu_ns_per_draw_step": TIMES["cpu_s"] / (batch * sim.n_steps) * 1e9, "devices": 1}
         print(json.dumps(rec), flush=True)
@@ -171,12 +175,13 @@ def main(argv=None):
     ap.add_argument("--batch", type=int, default=4096)
     ap.add_argument("--configs", default="hedral,tilt,tilt_hedral")
     ap.add_argument("--rollout", action="store_true", help="also time the full closed-loop step per allocation")
+    ap.add_argument("--attitudes", default="euler", help="with --rollout: comma-separated subset of euler,so3")
     ap.add_argument("--methods", default=None, help="comma-separated subset of the methods (default: all)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     only = None if args.methods is None else set(args.methods.split(","))
     rows = [r for c in args.configs.split(",") for r in bench_config(c.strip(), args.batch, only)]
-    roll = bench_rollout(args.batch) if args.rollout else []
+    roll = bench_rollout(args.batch, attitudes=tuple(args.attitudes.split(","))) if args.rollout else []
     res = dict(device=jax.devices()[0].device_kind, platform=jax.default_backend(), allocation=rows, rollout=roll)
     if args.json:
         with open(args.json, "w") as fh:

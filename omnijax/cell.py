@@ -3,7 +3,7 @@
 The front door asks this module, and nothing else of the core, for
 
 - names: ``configurations()``, ``controllers()``, ``maneuvers()``, ``maneuver_kinds()``,
-  ``perturbation_kinds()``, ``allocations()``, ``initial_states()``, ``dtypes()``,
+  ``perturbation_kinds()``, ``allocations()``, ``attitudes()``, ``initial_states()``, ``dtypes()``,
   ``readings()``, ``param_names()``, ``param_values()``;
 - defaults: the tables of ``omnijax.defaults`` (``SIM``, ``LIMITS``, ``CRITERIA``, ``PASS``,
   ``BISECT``, ``SENSITIVITY``, ``AXES``, ...), re-exported;
@@ -41,6 +41,7 @@ class SimSettings:
     dtype: str = D.DTYPE
     initial: str = D.INITIAL
     allocation: str = D.ALLOCATION
+    attitude: str = D.ATTITUDE
 
 
 @dataclass(frozen=True)
@@ -196,6 +197,12 @@ def allocations() -> tuple:
     from .control.bounded import ALLOCATIONS
 
     return tuple(ALLOCATIONS)
+
+
+def attitudes() -> tuple:
+    from .attitude import ATTITUDES
+
+    return ATTITUDES
 
 
 def initial_states() -> tuple:

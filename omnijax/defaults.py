@@ -22,8 +22,10 @@ DTYPE = "float32"  # 'float32' | 'float64'
 INITIAL = "reference"  # 'reference': start on x_d(0), x_d'(0); 'rest': at x_d(0), at rest
 ALLOCATION = "min_norm"  # 'min_norm' (the paper's G_b^+ w) | 'bounded' | 'bounded_rate'
 EARLY_STOP = True  # a draw stops once its outcome is decided (rollout's module docstring)
+ATTITUDE = "euler"  # 'euler' (the paper's Z-Y-X angles, singular at theta = +-90 deg) | 'so3' (unit quaternion)
 SIM = dict(duration=DURATION, dt=DT, control_dt=CONTROL_DT, eval_start=EVAL_START,
-           disturbance_rate_hz=DISTURBANCE_RATE_HZ, dtype=DTYPE, initial=INITIAL, allocation=ALLOCATION)
+           disturbance_rate_hz=DISTURBANCE_RATE_HZ, dtype=DTYPE, initial=INITIAL, allocation=ALLOCATION,
+           attitude=ATTITUDE)
 
 # --- limits: actuator bounds (None: unbounded) ---
 OMEGA_MAX = 1500.0  # rad/s, rotor speed bound, omega in [0, OMEGA_MAX]

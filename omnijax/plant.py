@@ -1,11 +1,13 @@
 """Newton-Euler equations of motion (eqs. positioneq, orient dyn, dyn disturb) and their
 input-affine form x_ddot = b(x) + G(x) v (eq. affine), in closed form.
 
-State x = [X, Y, Z, phi, theta, psi, X', Y', Z', phi', theta', psi'] (12,).
+State x = [X, Y, Z, phi, theta, psi, X', Y', Z', phi', theta', psi'] (12,); with the
+full-orientation option (``attitude``: 'so3') x = [X, Y, Z, q (4,), X', Y', Z', omega_B (3,)] (13,),
+the same physics on the unit quaternion (``*_so3``).
 """
 import jax.numpy as jnp
 
-from . import configs, frames
+from . import configs, frames, quaternion
 from .params import Params
 
 
@@ -119,6 +121,25 @@ def state_derivative_actuated(p: Params, x, act, a_d, M_d):
     alpha_B = (moment - frames.cross(w, p.J * w)) / p.J
     o_dd = frames.W_inv(o) @ (alpha_B - frames.W_dot_odot(o, od))
     return jnp.concatenate([x[6:12], p_dd + a_d[0:3], o_dd + a_d[3:6]])
+
+
+def state_derivative_so3(p: Params, x, act, a_d, M_d):
+    """``state_derivative_actuated`` on x = [p, q, p', omega_B] (13,): p'' = R_O^T f / m - g e_z,
+    q' = q (x) [0, omega_B] / 2, omega_B' = J^{-1} (M + M_d - omega_B x (J omega_B + h) - dh/dt).
+    The angular part of the disturbance a_d acts as a body angular acceleration (the Euler form
+    adds it to the Euler accelerations; the kinds that set it are zero in maneuvers 1-4)."""
+    wrench, h, h_dot = act
+    q, w = x[3:7], x[10:13]
+    p_dd = quaternion.R_O(q).T @ (wrench[0:3] / p.m) + jnp.array([0.0, 0.0, -1.0], dtype=x.dtype) * p.g
+    moment = wrench[3:6] + M_d - frames.cross(w, h) - h_dot
+    alpha_B = (moment - frames.cross(w, p.J * w)) / p.J
+    return jnp.concatenate([x[7:10], quaternion.rate(q, w), p_dd + a_d[0:3], alpha_B + a_d[3:6]])
+
+
+def rotor_exchange_so3(cfg, p: Params, x, u_before, u_after):
+    """``rotor_exchange`` on the quaternion state: omega_B <- omega_B - J^{-1} dh."""
+    dh = rotor_momentum(cfg, p, u_after) - rotor_momentum(cfg, p, u_before)
+    return x.at[10:13].add(-(dh / p.J))
 
 
 def rotor_exchange(cfg, p: Params, x, u_before, u_after):

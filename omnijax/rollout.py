@@ -7,7 +7,8 @@ actuators' exact solution at the RK4 stage times (``actuator_stage``) -> RK4 of 
 with the body wrench, the full gyroscopic reaction, external torques and disturbances at each
 stage (``plant_stage``, which calls ``plant``: one physics path) -> power and saturation
 (``plant_metrics_stage``)] -> failure checks (``failure_stage``). A draw that diverges, reaches theta = +-90 deg or
-goes non-finite is frozen and flagged; the others in its batch are unaffected. Nothing in the
+goes non-finite is frozen and flagged (with ``attitude: so3`` the state holds a unit quaternion
+and no attitude is singular: ``omnijax.attitude``); the others in its batch are unaffected. Nothing in the
 step branches on Python values, calls autodiff or LAPACK.
 
 The time loop runs in blocks of ``BLOCK_STEPS`` control steps (a ``lax.while_loop`` over blocks,
@@ -25,7 +26,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from . import actuators, configs, control, defaults as D, metrics, perturbations, plant, trajectories
+from . import actuators, attitude as A, configs, control, defaults as D, metrics, perturbations, plant, trajectories
 from .configs import Configuration
 from .integrate import rk4_step_inputs, simpson
 from .params import Params
@@ -46,6 +47,7 @@ class Sim(NamedTuple):
     initial: str = D.INITIAL  # 'reference': start on x_d(0), x_d'(0); 'rest': at x_d(0) with zero velocity
     allocation: str = D.ALLOCATION  # 'min_norm' | 'bounded' | 'bounded_rate' (control.ALLOCATIONS): a mode, static
     early_stop: bool = D.EARLY_STOP  # stop decided draws (module docstring); False: every draw flies the whole flight
+    attitude: str = D.ATTITUDE  # 'euler' (the paper's Z-Y-X angles) | 'so3' (unit quaternion): ``omnijax.attitude``
 
     @property
     def dt_c(self):
@@ -127,15 +129,15 @@ class Stages(NamedTuple):
 # (``trajectories.reference``), errors, control, control-step metrics, then per plant step
 # actuators -> plant -> plant-step metrics, then the failure checks. Each is pure.
 
-def errors_stage(x, pose):
-    """(|p - p_d|, |o - o_d|): the position and attitude errors of state x against the pose."""
-    return jnp.linalg.norm(x[0:3] - pose[0:3]), jnp.linalg.norm(x[3:6] - pose[3:6])
+def errors_stage(x, pose, attitude=D.ATTITUDE):
+    """(|p - p_d|, attitude error) of state x against the pose (``attitude.errors``)."""
+    return A.errors(attitude, x, pose)
 
 
 def control_stage(sim: Sim, model, c: Carry, ref, dt_c):
     """The controller on the measured state and the allocation: (cstate, u_cmd, activity)."""
     return control.step_limited(sim.cfg, sim.controller, model, c.cstate, c.x, ref, dt_c, c.saturated,
-                                sim.allocation, c.u_prev)
+                                sim.allocation, c.u_prev, sim.attitude)
 
 
 def control_metrics_stage(acc: metrics.Acc, k, t, dt_c, in_win, alive, e_p, e_o, out_band, u_cmd, u_prev, lim,
@@ -166,15 +168,16 @@ def actuator_stage(a: actuators.ActuatorParams, s: actuators.ActuatorState, u_cm
     return actuators.ActuatorState(y1, buf), Stages((u0, uh, u1), (ud0, udh, ud1), s0 | sh | s1, u_start)
 
 
-def plant_stage(cfg: Configuration, p: Params, Gb, x, st: Stages, u_last, a_d, M_d, dt):
+def plant_stage(cfg: Configuration, p: Params, Gb, x, st: Stages, u_last, a_d, M_d, dt, attitude=D.ATTITUDE):
     """One RK4 step of the true plant (eqs. positioneq, orient dyn, dyn disturb): the momentum
     exchange of an actuator jump (``plant.rotor_exchange``), then the body with the wrench, the
     full gyroscopic reaction and the disturbances of ``plant.state_derivative_actuated``; what the
-    actuators do at the three stage times does not depend on the body's state."""
-    x = plant.rotor_exchange(cfg, p, x, u_last, st.u_start)
+    actuators do at the three stage times does not depend on the body's state. On SO(3) the same
+    physics on the quaternion state, renormalised after the step (``attitude``)."""
+    x = A.exchange(attitude)(cfg, p, x, u_last, st.u_start)
     act0, act_h, act1 = (plant.actuation(cfg, p, Gb, u, ud) for u, ud in zip(st.u, st.u_dot))
-    return rk4_step_inputs(lambda xx, act: plant.state_derivative_actuated(p, xx, act, a_d, M_d), x, dt,
-                           act0, act_h, act1)
+    f = A.derivative(attitude)
+    return A.project(attitude, rk4_step_inputs(lambda xx, act: f(p, xx, act, a_d, M_d), x, dt, act0, act_h, act1))
 
 
 def plant_metrics_stage(cfg: Configuration, acc: metrics.Acc, st: Stages, dt) -> metrics.Acc:
@@ -187,11 +190,11 @@ def plant_metrics_stage(cfg: Configuration, acc: metrics.Acc, st: Stages, dt) ->
                         sat_angle=acc.sat_angle + jnp.any(st.sat[cfg.servos]).astype(f), n_plant=acc.n_plant + 1)
 
 
-def failure_stage(crit: Criteria, x_before, x, pose, u_cmd, alive, status_before):
-    """The status after a control step: singular attitude (either end of the step), non-finite,
-    diverged, or ok; a draw that had already failed keeps its status."""
-    err_p, err_o = errors_stage(x, pose)
-    singular = (jnp.abs(jnp.cos(x_before[4])) < crit.min_cos_theta) | (jnp.abs(jnp.cos(x[4])) < crit.min_cos_theta)
+def failure_stage(crit: Criteria, x_before, x, pose, u_cmd, alive, status_before, attitude=D.ATTITUDE):
+    """The status after a control step: singular attitude (either end of the step; Euler only),
+    non-finite, diverged, or ok; a draw that had already failed keeps its status."""
+    err_p, err_o = errors_stage(x, pose, attitude)
+    singular = A.singular(attitude, crit.min_cos_theta, x_before) | A.singular(attitude, crit.min_cos_theta, x)
     finite = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(u_cmd))
     diverged = (err_p > crit.diverge_pos) | (err_o > crit.diverge_att)
     status = jnp.where(singular, metrics.SINGULAR, jnp.where(~finite, metrics.NONFINITE,
@@ -219,10 +222,11 @@ def rollout(sim: Sim, cell: CellInputs, kappa, key, quantiles=None, bounds=None)
     ref0 = trajectories.reference(cell.traj, jnp.zeros((), f))
     if sim.initial == "rest":
         ref0 = (ref0[0], jnp.zeros(6, f), jnp.zeros(6, f))
-    x0 = jnp.concatenate([ref0[0], ref0[1]])
+    x0 = A.initial_state(sim.attitude, ref0[0], ref0[1])
     # Actuators start at the command that holds x0 (the nominal model's, on the reference at t = 0).
     alloc0 = "bounded" if sim.allocation == "bounded_rate" else sim.allocation  # no previous command yet
-    _, u0 = control.step(cfg, sim.controller, model, ctrl.init(model), x0, ref0, dt_c, jnp.bool_(False), alloc0)
+    _, u0 = control.step(cfg, sim.controller, model, ctrl.init(model), x0, ref0, dt_c, jnp.bool_(False), alloc0,
+                         attitude=sim.attitude)
     act0 = actuators.init(u0, sim.max_delay)
     u_last0 = actuators.applied(draw.act, u0, jnp.zeros_like(u0))[0]
     carry = Carry(x0, ctrl.init(model), act0, u0, u_last0, jnp.bool_(False), metrics.acc_init(nu, f),
@@ -231,7 +235,8 @@ def rollout(sim: Sim, cell: CellInputs, kappa, key, quantiles=None, bounds=None)
     def plant_step(state, j):
         x, act, acc, u_cmd, u_last, sat_any = state
         act, st = actuator_stage(draw.act, act, u_cmd, dt)
-        x = plant_stage(cfg, draw.plant, Gb_true, x, st, u_last, disturbance(sim, draw, j), draw.M_d, dt)
+        x = plant_stage(cfg, draw.plant, Gb_true, x, st, u_last, disturbance(sim, draw, j), draw.M_d, dt,
+                        sim.attitude)
         acc = plant_metrics_stage(cfg, acc, st, dt)
         return (x, act, acc, u_cmd, st.u[2], sat_any | jnp.any(st.sat)), st.u[2]
 
@@ -239,7 +244,7 @@ def rollout(sim: Sim, cell: CellInputs, kappa, key, quantiles=None, bounds=None)
         t = k.astype(f) * dt_c
         ref = trajectories.reference(cell.traj, t)
         alive = c.status == metrics.OK
-        e_p, e_o = errors_stage(c.x, ref[0])
+        e_p, e_o = errors_stage(c.x, ref[0], sim.attitude)
         in_win = (k >= sim.eval_start) & alive
         out_band = (e_p > crit.settle_pos) | (e_o > crit.settle_att)
         cstate, u_cmd, lim = control_stage(sim, model, c, ref, dt_c)
@@ -248,7 +253,7 @@ def rollout(sim: Sim, cell: CellInputs, kappa, key, quantiles=None, bounds=None)
         (x, act, acc, _, u_last, sat), u_app = jax.lax.scan(
             plant_step, (c.x, c.act, acc, u_cmd, c.u_last, jnp.bool_(False)), k * sim.n_sub + jnp.arange(sim.n_sub))
         # A failed draw keeps its last good state and metrics.
-        status = failure_stage(crit, c.x, x, ref[0], u_cmd, alive, c.status)
+        status = failure_stage(crit, c.x, x, ref[0], u_cmd, alive, c.status, sim.attitude)
         keep = alive & (status == metrics.OK)
         new = (x, cstate, act, u_cmd, u_last, sat, acc)
         kept = jax.tree.map(lambda a, b: jnp.where(keep, a, b), new, tuple(c[:7]))

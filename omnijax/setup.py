@@ -9,6 +9,7 @@ import math
 import jax.numpy as jnp
 
 from . import configs, control, defaults as D, perturbations, precision, trajectories
+from .attitude import ATTITUDES
 from .configs import Configuration
 from .params import Params, default_params, validate
 from .rollout import INITIAL_STATES, CellInputs, Criteria, Sim
@@ -18,8 +19,9 @@ DTYPES = {"float32": jnp.float32, "float64": jnp.float64}
 
 def make_sim(config, controller, duration=D.DURATION, dt=D.DT, control_dt=D.CONTROL_DT, eval_start=D.EVAL_START,
              disturbance_rate_hz=D.DISTURBANCE_RATE_HZ, max_delay=0, record=False, initial=D.INITIAL,
-             allocation=D.ALLOCATION, early_stop=D.EARLY_STOP) -> Sim:
-    """Validate the rates (s, Hz) and build the static Sim; ``control_dt`` None: ``dt``."""
+             allocation=D.ALLOCATION, early_stop=D.EARLY_STOP, attitude=D.ATTITUDE) -> Sim:
+    """Validate the rates (s, Hz) and build the static Sim; ``control_dt`` None: ``dt``; ``attitude``
+    'euler' | 'so3' (``omnijax.attitude``)."""
     cfg = configs.get_config(config) if isinstance(config, str) else config
     kind = control.get_controller(controller)
     configs.require_full_rank(cfg, f"the {kind} controller")
@@ -36,12 +38,15 @@ def make_sim(config, controller, duration=D.DURATION, dt=D.DT, control_dt=D.CONT
         raise ValueError(f"duration = {duration} s is shorter than one control step ({control_dt} s)")
     if not 0 <= eval_start < duration:
         raise ValueError(f"eval_start = {eval_start} s must lie in [0, duration = {duration} s)")
+    if attitude not in ATTITUDES:
+        raise ValueError(f"attitude = {attitude!r}: expected one of {list(ATTITUDES)}")
+    control.require_attitude(kind, attitude)
     if initial not in INITIAL_STATES:
         raise ValueError(f"initial = {initial!r}: expected one of {list(INITIAL_STATES)}")
     dist_every = max(1, round(1.0 / (disturbance_rate_hz * dt)))
     return Sim(cfg, kind, float(dt), int(n_sub), int(n_steps), int(round(eval_start / control_dt)), int(dist_every),
                int(max_delay), bool(record), initial, allocation=control.get_allocation(allocation),
-               early_stop=bool(early_stop))
+               early_stop=bool(early_stop), attitude=attitude)
 
 
 def default_limits(cfg: Configuration, omega_max=D.OMEGA_MAX, angle_max_deg=D.ANGLE_MAX_DEG, dtype=jnp.float32):

@@ -34,13 +34,32 @@ COMPARED = ("status", "rms_pos", "max_pos", "rms_att_deg", "max_att_deg", "settl
 
 class Result(NamedTuple):
     t: np.ndarray  # (N,) s, start of each control step
-    x: np.ndarray  # (N, 12) state at t
+    x: np.ndarray  # (N, 12) state at t; (N, 13) [p, q, p', omega_B] with attitude 'so3'
     x_ref: np.ndarray  # (N, 6) reference pose at t
     u: np.ndarray  # (N, nu) command computed at t
     u_applied: np.ndarray  # (N, nu) actuator output at the end of the step
     metrics: dict
     sampled: dict
     input_names: tuple
+    attitude: str = D.ATTITUDE  # the state's representation (``omnijax.attitude``)
+
+    def euler(self):
+        """(N, 3) Z-Y-X angles of the flown attitude and (N, 3) of the reference. From a quaternion,
+        of the two Z-Y-X triples of an attitude, (phi, theta, psi) and (phi + pi, pi - theta,
+        psi + pi), each shifted by whole turns, the one nearest the reference (so a flip plots as
+        the ramp it is)."""
+        if self.attitude == "euler":
+            return self.x[:, 3:6], self.x_ref[:, 3:6]
+        import jax
+
+        from . import precision, quaternion
+
+        with precision.scope(np.dtype(self.x.dtype).name):
+            o, ref = np.asarray(jax.vmap(quaternion.to_euler)(self.x[:, 3:7])), self.x_ref[:, 3:6]
+        near = [c + 2 * np.pi * np.round((ref - c) / (2 * np.pi))
+                for c in (o, o * [1, -1, 1] + [np.pi, np.pi, np.pi])]
+        pick = np.abs(near[0] - ref).sum(axis=1) <= np.abs(near[1] - ref).sum(axis=1)
+        return np.where(pick[:, None], near[0], near[1]), ref
 
 
 def cell_view(config=D.CONFIG, controller=D.CONTROLLER, maneuver=D.MANEUVER, duration=D.DURATION, dt=D.DT,
@@ -78,13 +97,13 @@ def check_view(view: dict, source: str = "omnijax simulate") -> dict:
     return cell
 
 
-def _result(out, sampled, series, names, lane=None) -> Result:
+def _result(out, sampled, series, names, lane=None, attitude=D.ATTITUDE) -> Result:
     pick = (lambda a: np.asarray(a)) if lane is None else (lambda a: np.asarray(a)[lane])
     t, x, xr, u, ua = (pick(a) for a in series)
     if ua.ndim == 3:  # (N, n_sub, nu): every plant step; keep the end of each control step
         ua = ua[:, -1]
     conv = lambda d: {k: pick(v).item() for k, v in d.items()}  # noqa: E731
-    return Result(t, x, xr, u, ua, conv(out), conv(sampled), names)
+    return Result(t, x, xr, u, ua, conv(out), conv(sampled), names, attitude)
 
 
 @compiled.cached
@@ -120,7 +139,7 @@ def fly(cell: dict, draw: int = 0, robust: bool = True) -> Result:
         f = inputs.nominal.m.dtype
         out, sampled, series = _flight(sim)(inputs, jnp.asarray(float(cell.get("kappa", D.KAPPA)), f),
                                             perturbations.draw_key(int(cell.get("seed", D.SEED)), int(draw)))
-        return _result(out, sampled, series, sim.cfg.input_names)
+        return _result(out, sampled, series, sim.cfg.input_names, attitude=sim.attitude)
 
 
 def simulate(config=D.CONFIG, controller=D.CONTROLLER, maneuver=D.MANEUVER, duration=D.DURATION, dt=D.DT,
@@ -217,7 +236,7 @@ def _batched(cell: dict, lanes, lane: int, record: bool, n_dev: int):
                  jnp.uint32(int(cell.get("seed", D.SEED))), quantiles,
                  jnp.full((n, len(metrics.DECIDABLE)), jnp.inf, f))
     if record:
-        return _result(*res, sim.cfg.input_names, lane=lane)
+        return _result(*res, sim.cfg.input_names, lane=lane, attitude=sim.attitude)
     conv = lambda d: {k: np.asarray(v)[lane].item() for k, v in d.items()}  # noqa: E731
     return conv(res[0]), conv(res[1])
 
@@ -279,11 +298,11 @@ def replay(folder, cell_id: str, draw: int, overrides: dict | None = None) -> Re
 
 
 def _series_bytes(cell: dict, lanes: int) -> int:
-    from . import engine
+    from . import attitude, engine
 
     with _scope(cell):
         sim, inputs = engine.build(cell)
-    per_step = 1 + 12 + 6 + sim.cfg.nv * (1 + sim.n_sub)
+    per_step = 1 + attitude.state_size(sim.attitude) + 6 + sim.cfg.nv * (1 + sim.n_sub)
     return lanes * sim.n_steps * per_step * np.dtype(inputs.nominal.m.dtype).itemsize
 
 
@@ -294,15 +313,23 @@ def to_frame(res: Result):
 
     names = ["X", "Y", "Z", "phi", "theta", "psi"]
     cols = {"t": res.t}
-    cols.update({n: res.x[:, i] for i, n in enumerate(names)})
-    cols.update({f"{n}_dot": res.x[:, 6 + i] for i, n in enumerate(names)})
+    if res.attitude == "euler":
+        cols.update({n: res.x[:, i] for i, n in enumerate(names)})
+        cols.update({f"{n}_dot": res.x[:, 6 + i] for i, n in enumerate(names)})
+    else:  # [p, q, p', omega_B], with the Z-Y-X angles of q beside it
+        cols.update({n: res.x[:, i] for i, n in enumerate(names[:3])})
+        cols.update({n: a for n, a in zip(names[3:], res.euler()[0].T)})
+        cols.update({n: res.x[:, 3 + i] for i, n in enumerate(("q_w", "q_x", "q_y", "q_z"))})
+        cols.update({f"{n}_dot": res.x[:, 7 + i] for i, n in enumerate(names[:3])})
+        cols.update({n: res.x[:, 10 + i] for i, n in enumerate(("omega_Bx", "omega_By", "omega_Bz"))})
     cols.update({f"{n}_ref": res.x_ref[:, i] for i, n in enumerate(names)})
     cols.update({n: res.u[:, i] for i, n in enumerate(res.input_names)})
     cols.update({f"{n}_applied": res.u_applied[:, i] for i, n in enumerate(res.input_names)})
     return pd.DataFrame(cols)
 
 
-TIMESERIES_UNITS = dict(t="s", X="m", Y="m", Z="m", phi="rad", theta="rad", psi="rad")
+TIMESERIES_UNITS = dict(t="s", X="m", Y="m", Z="m", phi="rad", theta="rad", psi="rad", q_w="1", q_x="1", q_y="1",
+                        q_z="1", omega_Bx="rad/s", omega_By="rad/s", omega_Bz="rad/s")
 
 
 def write_timeseries(res: Result, path: Path) -> None:
@@ -345,10 +372,12 @@ def figures(res: Result, out: Path, title: str) -> list:
     paths = []
     fig, axes = plt.subplots(2, 3, figsize=(12, 6), sharex=True)
     names = ["X (m)", "Y (m)", "Z (m)", "phi (deg)", "theta (deg)", "psi (deg)"]
+    o, o_ref = res.euler()
+    actual, desired = np.hstack([res.x[:, 0:3], o]), np.hstack([res.x_ref[:, 0:3], o_ref])
     for i, ax in enumerate(axes.flat):
         s = 1.0 if i < 3 else 180 / math.pi
-        ax.plot(res.t, res.x_ref[:, i] * s, "k--", lw=1, label="desired")
-        ax.plot(res.t, res.x[:, i] * s, lw=1.2, label="actual")
+        ax.plot(res.t, desired[:, i] * s, "k--", lw=1, label="desired")
+        ax.plot(res.t, actual[:, i] * s, lw=1.2, label="actual")
         mark(ax)
         ax.set_ylabel(names[i])
         ax.grid(alpha=0.3)
@@ -448,7 +477,8 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--config", default=None, help="airframe: hedral, tilt, tilt_hedral, hexarotor or one added "
                                                    f"in omnijax/airframes (default {D.CONFIG})")
     ap.add_argument("--controller", default=None, help=f"smc or pid (default {D.CONTROLLER})")
-    ap.add_argument("--maneuver", default=None, help=f"m1..m4 (default {D.MANEUVER})")
+    ap.add_argument("--maneuver", default=None,
+                    help=f"m1..m4, flip or hover_90 (these two with --set sim.attitude=so3; default {D.MANEUVER})")
     ap.add_argument("--duration", type=float, default=None, help=f"s (default {D.DURATION:g})")
     ap.add_argument("--dt", type=float, default=None, help=f"plant (RK4) step, s (default {D.DT:g})")
     ap.add_argument("--control-dt", type=float, default=None, help="control period, s (multiple of dt)")

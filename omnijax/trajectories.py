@@ -1,4 +1,5 @@
-"""Reference trajectories: the paper's maneuvers 1-4 and user sinusoids, hovers and helices.
+"""Reference trajectories: the paper's maneuvers 1-4, a 360 deg flip and a nose-up hover, and
+user sinusoids, hovers, helices and flips.
 
 Every reference is one family, per axis of xbar = [X, Y, Z, phi, theta, psi]:
     x_d(t) = offset + rate t + amplitude sin(omega t + phase),
@@ -73,6 +74,20 @@ def helix(radius=2.0, height=3.0, period=30.0, center=(0.0, 0.0), z0=0.0,
     )
 
 
+def flip(period=20.0, position=(0.0, 0.0, 2.0), axis=1) -> Trajectory:
+    """A slow 360 deg flip about body-axis angle ``axis`` (0 roll, 1 pitch, 2 yaw) in ``period``
+    (s) while holding ``position``: angle(t) = Omega t - sin(Omega t), Omega = 2 pi / period, which
+    starts and ends at rest (rate Omega (1 - cos Omega t)). It passes theta = 90 deg, so it needs
+    ``attitude: so3``; flights longer than ``period`` flip again."""
+    if period <= 0 or axis not in (0, 1, 2):
+        raise ValueError(f"flip period must be positive and axis 0, 1 or 2, got period={period}, axis={axis}")
+    Om = 2 * math.pi / period
+    rate, amp, om = np.zeros(6), np.zeros(6), np.zeros(6)
+    rate[3 + axis], amp[3 + axis], om[3 + axis] = Om, -1.0, Om
+    return make(offset=np.concatenate([np.asarray(position, float), np.zeros(3)]), rate=rate, amplitude=amp,
+                omega=om)
+
+
 MANEUVERS = {
     # Maneuver 1: sinusoidal translation without rotation.
     "m1": lambda: make(offset=[0, 0, 2, 0, 0, 0], amplitude=[1, 1, 0, 0, 0, 0], omega=[0.4, 0.4, 0, 0, 0, 0]),
@@ -82,20 +97,27 @@ MANEUVERS = {
     "m3": lambda: make(amplitude=[1, 1, 1, 20 * DEG, 20 * DEG, 20 * DEG], omega=[0.4, 0.4, 0.4, 0.3, 0.3, 0.3]),
     # Maneuver 4: helix with heading to its axis and a 30 deg sinusoidal roll.
     "m4": helix,
+    # Omniorientational flight (issue 16; needs attitude: so3): the 360 deg pitch flip and a
+    # nose-up hover at theta = 90 deg, both at (0, 0, 2) m.
+    "flip": flip,
+    "hover_90": lambda: hover((0.0, 0.0, 2.0), (0.0, 90.0, 0.0)),
 }
 
-BUILDERS = {"sinusoid": sinusoid, "hover": hover, "helix": helix}
+BUILDERS = {"sinusoid": sinusoid, "hover": hover, "helix": helix, "flip": flip}
 
 
 def maneuver_key(name: str) -> str:
     """The canonical key of a named maneuver ('Maneuver 3', 'maneuver_3' -> 'm3'), or the name
     unchanged when it names none."""
+    if name.strip().lower() in MANEUVERS:
+        return name.strip().lower()
     key = name.strip().lower().replace("maneuver", "m").replace("_", "").replace(" ", "")
     return key if key in MANEUVERS else name
 
 
 def get_maneuver(spec) -> Trajectory:
-    """A Trajectory from a name ('m1'..'m4', 'maneuver3') or a dict {kind: sinusoid|hover|helix, ...}."""
+    """A Trajectory from a name ('m1'..'m4', 'maneuver3', 'flip', 'hover_90') or a dict
+    {kind: sinusoid|hover|helix|flip, ...}."""
     if isinstance(spec, Trajectory):
         return spec
     if isinstance(spec, str):

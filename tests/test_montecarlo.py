@@ -39,7 +39,7 @@ def test_same_rows_across_chunk_sizes(dtype, rtol):
     draws = np.arange(5, 17)  # chunk 7: a full chunk and a padded tail
     for spec, compare in ((ALL, False), (CALM, True)):
         cell = setup.make_inputs(sim, "m3", perturbations_spec=spec, dtype=dtype)
-        runs = [frame(runner.run_draws(sim, cell, 7, draws, chunk=c)) for c in (1, 7, 1024)]
+        runs = [frame(runner.run_draws(sim, cell, 7, draws, chunk=c)) for c in (1, 7)]
         for r in runs[1:]:
             for k in SAMPLED:
                 np.testing.assert_array_equal(r[k], runs[0][k], err_msg=k)

@@ -40,7 +40,7 @@ def error(path) -> str:
 def test_base_file_is_valid_and_filled(tmp_path):
     sw = sweep.load(write(tmp_path, BASE))
     assert sw["sim"] == dict(duration=0.5, dt=0.002, control_dt=0.002, eval_start=0.0, disturbance_rate_hz=100.0,
-                             dtype="float32", initial="reference", allocation="min_norm")
+                             dtype="float32", initial="reference", allocation="min_norm", attitude="euler")
     assert sw["output"] == "results/tiny" and sw["report"] == {"table": "metrics"} and sw["seed"] == 0
     assert sw["criteria"]["settle_pos"] == 0.01 and sw["limits"]["omega_max"] == 1500.0
     json.dumps(sw)  # JSON-able

@@ -30,7 +30,8 @@ INTERFACE = ("Gains", "DEFAULT_GAINS", "ROBUST_GAIN", "init", "wrench")
 any shape; ``DEFAULT_GAINS`` {name: value} (the value's shape is the gain's); ``ROBUST_GAIN``, the
 name of the (6,) gain that bisection scales by kappa (the UIF is its ratio), or None;
 ``init(model) -> cstate``; ``wrench(model, cstate, x, ref, dt_c, saturated) -> (cstate, w_b (6,))``.
-Optional: ``POSITIVE`` and ``SWITCHES``, names of gains that must be > 0 or 0/1."""
+Optional: ``POSITIVE`` and ``SWITCHES``, names of gains that must be > 0 or 0/1, and
+``wrench_so3`` (same signature, on the quaternion state of ``attitude: so3``; ``omnijax.attitude``)."""
 
 
 def register(name: str, module, aliases=()):
@@ -67,6 +68,13 @@ def get_controller(kind: str):
     if key not in CONTROLLERS:
         raise ValueError(f"unknown controller {kind!r}; expected one of {sorted(CONTROLLERS)}")
     return key
+
+
+def require_attitude(kind: str, attitude: str) -> None:
+    """Refuse a controller that has no law for the attitude representation (ValueError)."""
+    if attitude == "so3" and not hasattr(CONTROLLERS[get_controller(kind)], "wrench_so3"):
+        raise ValueError(f"controller {kind!r} has no SO(3) law (wrench_so3), so it cannot fly attitude 'so3'; "
+                         f"use attitude 'euler'")
 
 
 def robust_gain(kind: str):
@@ -116,12 +124,14 @@ def control_model(cfg, nominal: Params, gains, limits=None, du=None) -> ControlM
 
 
 def step_limited(cfg, kind: str, model: ControlModel, cstate, x, ref, dt_c, saturated=False, alloc="min_norm",
-                 u_prev=None):
+                 u_prev=None, attitude=D.ATTITUDE):
     """One control update: (cstate, u_cmd, bounded.Activity or None). ``alloc`` (static): 'min_norm'
     gives u = inverse(G_b^+ w_b) (eq. psudo2, ucomp); 'bounded' / 'bounded_rate' the bound-aware
     allocation (``bounded.allocate``), which needs ``model.bounded`` and ``u_prev`` (the last command).
-    The activity flags say whether the min-norm command left a range or the rate box."""
-    cstate, wb = CONTROLLERS[kind].wrench(model, cstate, x, ref, dt_c, jnp.asarray(saturated))
+    The activity flags say whether the min-norm command left a range or the rate box. ``attitude``
+    (static): 'euler' (x (12,), ``wrench``) or 'so3' (x (13,), ``wrench_so3``)."""
+    law = CONTROLLERS[kind].wrench if attitude == "euler" else CONTROLLERS[kind].wrench_so3
+    cstate, wb = law(model, cstate, x, ref, dt_c, jnp.asarray(saturated))
     v_star = model.Gb_pinv @ wb
     u_mn = configs.inverse(cfg, v_star)
     bm = model.bounded
@@ -136,9 +146,10 @@ def step_limited(cfg, kind: str, model: ControlModel, cstate, x, ref, dt_c, satu
     return cstate, u, act
 
 
-def step(cfg, kind: str, model: ControlModel, cstate, x, ref, dt_c, saturated=False, alloc="min_norm", u_prev=None):
+def step(cfg, kind: str, model: ControlModel, cstate, x, ref, dt_c, saturated=False, alloc="min_norm", u_prev=None,
+         attitude=D.ATTITUDE):
     """One control update: (cstate, u_cmd). u = inverse(G_b^+ w_b), or the bounded allocation."""
-    cstate, u, _ = step_limited(cfg, kind, model, cstate, x, ref, dt_c, saturated, alloc, u_prev)
+    cstate, u, _ = step_limited(cfg, kind, model, cstate, x, ref, dt_c, saturated, alloc, u_prev, attitude)
     return cstate, u
 
 

@@ -4,12 +4,15 @@ s = e_dot + lambda e;  w = x_d'' + lambda (x_d' - x') - b - k tanh(sigma s)  (eq
 v = G^T (G G^T)^{-1} w. Since G = T G_b with T invertible, that min-norm v equals
 G_b^+ T^{-1} w (NOTES point 3), and T^{-1}(w) is the closed-form inverse dynamics, so the
 per-step allocation is one (nv, 6) matvec with G_b^+ computed once per draw.
+
+On SO(3) (``attitude: so3``, ``wrench_so3``) the rotational surface is geometric:
+s_R = e_w + lambda e_R on the rotation error vector (docs/SO3.md), the translational one unchanged.
 """
 from typing import NamedTuple
 
 import jax.numpy as jnp
 
-from .. import plant
+from .. import frames, plant, quaternion
 
 
 class SMCGains(NamedTuple):
@@ -39,3 +42,19 @@ def wrench(model, cstate, x, ref, dt_c, saturated=False):
 
 def init(model):
     return jnp.zeros(0, dtype=model.nominal.m.dtype)
+
+
+def wrench_so3(model, cstate, x, ref, dt_c, saturated=False):
+    """Body wrench of the SMC on x = [p, q, p', omega_B] (docs/SO3.md): force m R_O (a + g e_z)
+    with a from eq. (pre-main-control-eq) on the position; moment J alpha + omega x J omega with
+    alpha = w_r' - lambda C e_w - k tanh(sigma s_R), s_R = e_w + lambda e_R, so s_R' = -k tanh(sigma s_R)."""
+    g, p = model.gains, model.nominal
+    xd, xd_dot, xd_ddot = ref
+    q, v, w = x[3:7], x[7:10], x[10:13]
+    s_p = (v - xd_dot[0:3]) + g.lam[0:3] * (x[0:3] - xd[0:3])
+    a = xd_ddot[0:3] + g.lam[0:3] * (xd_dot[0:3] - v) - g.k[0:3] * jnp.tanh(g.sigma[0:3] * s_p)
+    r = quaternion.rotation_error(q, w, xd[3:6], xd_dot[3:6], xd_ddot[3:6])
+    s_R = r.e_w + g.lam[3:6] * r.e_R
+    alpha = r.w_r_dot - g.lam[3:6] * (r.C @ r.e_w) - g.k[3:6] * jnp.tanh(g.sigma[3:6] * s_R)
+    force = p.m * (quaternion.R_O(q) @ (a + jnp.array([0.0, 0.0, 1.0], dtype=x.dtype) * p.g))
+    return cstate, jnp.concatenate([force, p.J * alpha + frames.cross(w, p.J * w)])

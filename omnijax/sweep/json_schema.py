@@ -82,6 +82,9 @@ def schema() -> dict:
     sim["allocation"] = {"enum": list(core.allocations()), "default": core.SIM["allocation"],
                          "description": "min_norm: the paper's G_b^+ w; bounded: within the actuator ranges; "
                                         "bounded_rate: also within the rate limits over one control period"}
+    sim["attitude"] = {"enum": list(core.attitudes()), "default": core.SIM["attitude"],
+                       "description": "euler: the paper's Z-Y-X angles (singular at theta = +-90 deg); so3: unit "
+                                      "quaternion state and SO(3) attitude errors (docs/SO3.md)"}
     sim["control_dt"] = {"type": "number", "exclusiveMinimum": 0, "description": "s, a whole multiple of dt"}
     crit = {k: {"type": "number", "exclusiveMinimum": 0, "default": v} for k, v in core.CRITERIA.items()}
     limits = {k: NUMBER_OR_NULL | {"default": v} for k, v in core.LIMITS.items()}

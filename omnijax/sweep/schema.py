@@ -130,6 +130,8 @@ def _check_sim(source, raw, sim_defaults):
             return _choice(source, path, v, core.initial_states())
         if key == "allocation":
             return _choice(source, path, v, core.allocations())
+        if key == "attitude":
+            return _choice(source, path, v, core.attitudes())
         return _number(source, path, v, lo=0, strict=key != "eval_start")
 
     sim = _section(source, raw, "sim", sim_defaults, value)
