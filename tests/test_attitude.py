@@ -170,12 +170,10 @@ def test_a_controller_without_an_so3_law_is_refused(monkeypatch):
 
 
 def _flip_path_feasible(config, angle_max_deg):
-    """Whether the feasibility map marks every attitude of the pitch flip feasible: theta in
-    [-90, 90] deg at roll 0 and, for the other half of the circle, at roll 180 deg (the same
-    attitudes as pitch 180 - theta at roll 0)."""
-    m = feasibility.hover_map(config, np.array([0.0, 180.0]), np.arange(-90.0, 90.1, 15.0),
-                              angle_max_deg=angle_max_deg)
-    return bool(m["feasible"].all()), m
+    """``feasibility.pitch_flip_feasible`` on a 15 deg grid, and the map."""
+    roll = np.array([0.0, 180.0])
+    m = feasibility.hover_map(config, roll, np.arange(-90.0, 90.1, 15.0), angle_max_deg=angle_max_deg)
+    return feasibility.pitch_flip_feasible(roll, m["feasible"]), m
 
 
 def test_pitch_flip_and_nose_up_hover_where_the_map_says_they_can():
