@@ -57,7 +57,7 @@ class Step(NamedTuple):
     """What a registered metric sees at each control step (before the control update)."""
 
     t: jnp.ndarray  # s
-    x: jnp.ndarray  # (12,) state
+    x: jnp.ndarray  # (12,) state; (13,) [p, q, p', omega_B] with sim.attitude so3 (omnijax.attitude)
     ref: jnp.ndarray  # (6,) reference pose
     u: jnp.ndarray  # (nu,) command computed at t
     alive: jnp.ndarray  # 1.0 while the draw flies (ok), else 0.0
