@@ -49,7 +49,8 @@ class Acc(NamedTuple):
     extra: tuple = ()  # the states of the registered metrics (``register``), in EXTRA's order
 
 
-"""pos_sq, att_sq: |p - p_d|^2, |o - o_d|^2 over the evaluation window; power: the integral of
+"""pos_sq, att_sq: |p - p_d|^2 and the attitude error^2 (|o - o_d|, or the rotation angle with
+sim.attitude so3) over the evaluation window; power: the integral of
 sqrt(sum omega^4) dt over the whole run; *_all: over every control step flown."""
 
 

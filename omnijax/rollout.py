@@ -66,7 +66,7 @@ class Criteria(NamedTuple):
     """Traced thresholds used inside the loop."""
 
     settle_pos: jnp.ndarray  # m, settling band on |p - p_d|
-    settle_att: jnp.ndarray  # rad, settling band on |o - o_d|
+    settle_att: jnp.ndarray  # rad, settling band on the attitude error (|o - o_d|; so3: the rotation angle)
     diverge_pos: jnp.ndarray  # m, error beyond which a draw is flagged diverged
     diverge_att: jnp.ndarray  # rad
     min_cos_theta: jnp.ndarray  # below this |cos theta| the Euler kinematics are singular

@@ -157,9 +157,11 @@ class Controller:
     """A bound controller for use outside omnijax's rollout (external plants, MuJoCo)."""
 
     def __init__(self, kind, cfg, nominal=None, gains=None, robust=True, dt_c=1e-3, allocation=D.ALLOCATION,
-                 limits=None, rates=None):
+                 limits=None, rates=None, attitude=D.ATTITUDE):
         self.kind = get_controller(kind)
         self.allocation = get_allocation(allocation)
+        require_attitude(self.kind, attitude)
+        self.attitude = attitude
         self.cfg = configs.get_config(cfg) if isinstance(cfg, str) else cfg
         configs.require_full_rank(self.cfg, f"the {self.kind} controller")
         nominal = default_params(jax.dtypes.canonicalize_dtype(jnp.float64)) if nominal is None else nominal
@@ -178,12 +180,14 @@ class Controller:
 
     def step(self, cstate, x, ref, saturated=False, u_prev=None):
         """(cstate, u_cmd); ``u_prev`` (the last command) is used by the bounded allocations."""
-        return step(self.cfg, self.kind, self.model, cstate, x, ref, self.dt_c, saturated, self.allocation, u_prev)
+        return step(self.cfg, self.kind, self.model, cstate, x, ref, self.dt_c, saturated, self.allocation, u_prev,
+                    self.attitude)
 
 
 def make_controller(kind, cfg, nominal=None, gains=None, robust=True, dt_c=1e-3, allocation=D.ALLOCATION,
-                    limits=None, rates=None) -> Controller:
+                    limits=None, rates=None, attitude=D.ATTITUDE) -> Controller:
     """Controller ``kind`` ('smc' or 'pid') for configuration ``cfg`` with its nominal model;
     ``allocation`` 'min_norm' (default), 'bounded' or 'bounded_rate' with ``limits`` (lo, hi) (default
-    ``setup.default_limits``) and servo/rotor ``rates`` (nu,) per second (bounded_rate)."""
-    return Controller(kind, cfg, nominal, gains, robust, dt_c, allocation, limits, rates)
+    ``setup.default_limits``) and servo/rotor ``rates`` (nu,) per second (bounded_rate); ``attitude``
+    'euler' (x (12,)) or 'so3' (x = [p, q, p', omega_B] (13,), the controller's SO(3) law)."""
+    return Controller(kind, cfg, nominal, gains, robust, dt_c, allocation, limits, rates, attitude)
