@@ -10,7 +10,9 @@ minus that record's. The ablated programs compute something else, so this is a p
 result: ``actuators`` keeps the delay line, the errors and the clamps and drops the lag's
 closed-form solution at the RK4 stage times (``actuators.stages``); ``controller`` holds the
 last command (no control law, no allocation); ``exchange`` drops the momentum exchange of an
-actuator jump; ``metrics`` drops both metric stages; ``failure`` the status checks.
+actuator jump; ``metrics`` drops both metric stages; ``failure`` the status checks. ``shortcut``
+is not an ablation: it is the rollout a cell without actuator lag or rate limit runs
+(``Sim.actuator_dynamics`` False, same results).
 """
 from __future__ import annotations
 
@@ -22,7 +24,7 @@ import subprocess
 import sys
 import time
 
-ABLATIONS = ("full", "actuators", "controller", "exchange", "metrics", "failure")
+ABLATIONS = ("full", "shortcut", "actuators", "controller", "exchange", "metrics", "failure")
 
 
 def one(config: str, batch: int, ablate: str) -> dict:
@@ -47,7 +49,7 @@ def one(config: str, batch: int, ablate: str) -> dict:
         rollout.control_metrics_stage = lambda acc, *args: acc
     elif ablate == "failure":
         rollout.failure_stage = lambda crit, x_before, x, pose, u, alive, status, attitude=None: status
-    sim = setup.make_sim(config, "smc", 0.25, eval_start=0.0)
+    sim = setup.make_sim(config, "smc", 0.25, eval_start=0.0, actuator_dynamics=ablate != "shortcut")
     cell = setup.make_inputs(sim, "m3")
     keys = jax.vmap(lambda i: perturbations.draw_key(0, i))(jnp.arange(batch, dtype=jnp.uint32))
     fn = jax.jit(lambda c, k: jax.vmap(lambda kk: rollout.rollout(sim, c, jnp.float32(1.0), kk)[0]["rms_pos"])(k))

@@ -27,7 +27,7 @@ def build(cell: Cell | dict):
         raise ValueError(f"sim.dtype must be one of {list(setup.DTYPES)}")
     specs = perturbations.normalize(list(cell.perturbations), "perturbations", cell.params.get("e", PAPER["e"]))
     sim = setup.make_sim(cell.config, cell.controller, max_delay=perturbations.max_delay_steps(specs, cell.sim.dt),
-                         **sim_opts)
+                         actuator_dynamics=perturbations.actuator_dynamics(specs), **sim_opts)
     inputs = setup.make_inputs(sim, cell.maneuver, cell.params, cell.gains, specs, cell.limits.omega_max,
                                cell.limits.angle_max_deg, asdict(cell.criteria), dtype)
     return sim, inputs

@@ -273,6 +273,17 @@ def build(specs, dtype=jnp.float32) -> PerturbationSet:
                            **{k: jnp.asarray(v, dtype) for k, v in opt.items()})
 
 
+LAGGED = ("servo_delay", "bldc_delay")
+"""The built-in kinds that give the actuators a time constant or a rate limit."""
+
+
+def actuator_dynamics(specs) -> bool:
+    """Whether these specs can give an actuator a lag or a rate limit (a static property of a cell:
+    without, the rollout passes the delayed command through, ``rollout.actuator_stage``). A
+    registered kind that acts on the actuators counts, whatever it changes."""
+    return any(s["kind"] in LAGGED or KINDS[s["kind"]].acts_on == "actuators" for s in normalize(specs))
+
+
 def max_delay_steps(specs, dt: float) -> int:
     """Static length of the transport-delay line for these specs."""
     steps = [0]

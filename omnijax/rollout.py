@@ -48,6 +48,7 @@ class Sim(NamedTuple):
     allocation: str = D.ALLOCATION  # 'min_norm' | 'bounded' | 'bounded_rate' (control.ALLOCATIONS): a mode, static
     early_stop: bool = D.EARLY_STOP  # stop decided draws (module docstring); False: every draw flies the whole flight
     attitude: str = D.ATTITUDE  # 'euler' (the paper's Z-Y-X angles) | 'so3' (unit quaternion): ``omnijax.attitude``
+    actuator_dynamics: bool = True  # False: no lag or rate limit in the cell, the actuators pass through (faster)
 
     @property
     def dt_c(self):
@@ -156,10 +157,16 @@ def control_metrics_stage(acc: metrics.Acc, k, t, dt_c, in_win, alive, e_p, e_o,
     return metrics.accumulate(acc, step)
 
 
-def actuator_stage(a: actuators.ActuatorParams, s: actuators.ActuatorState, u_cmd, dt):
+def actuator_stage(a: actuators.ActuatorParams, s: actuators.ActuatorState, u_cmd, dt, dynamics=True):
     """Delay line, then the lag's exact solution at the RK4 stage times, error and clamp:
-    (new actuator state, Stages)."""
+    (new actuator state, Stages). ``dynamics`` False (static: the cell has no lag and no rate
+    limit, ``perturbations.actuator_dynamics``): the lag is the identity, so the delayed command
+    itself is held over the step with zero rate; the full solution gives the same values to
+    round-off, at about a third of the step's cost."""
     buf, target = actuators.delayed(a, s, u_cmd)
+    if not dynamics:
+        u, u_dot, sat = actuators.applied(a, target, jnp.zeros_like(target))
+        return actuators.ActuatorState(target, buf), Stages((u, u, u), (u_dot, u_dot, u_dot), sat, u)
     seg = actuators.segment(a, s.y, target)
     (y0, yd0), (yh, ydh), (y1, yd1), y_start = actuators.stages(seg, dt)
     (u0, ud0, s0), (uh, udh, sh), (u1, ud1, s1) = (actuators.applied(a, y, yd)
@@ -234,7 +241,7 @@ def rollout(sim: Sim, cell: CellInputs, kappa, key, quantiles=None, bounds=None)
 
     def plant_step(state, j):
         x, act, acc, u_cmd, u_last, sat_any = state
-        act, st = actuator_stage(draw.act, act, u_cmd, dt)
+        act, st = actuator_stage(draw.act, act, u_cmd, dt, sim.actuator_dynamics)
         x = plant_stage(cfg, draw.plant, Gb_true, x, st, u_last, disturbance(sim, draw, j), draw.M_d, dt,
                         sim.attitude)
         acc = plant_metrics_stage(cfg, acc, st, dt)

@@ -19,9 +19,10 @@ DTYPES = {"float32": jnp.float32, "float64": jnp.float64}
 
 def make_sim(config, controller, duration=D.DURATION, dt=D.DT, control_dt=D.CONTROL_DT, eval_start=D.EVAL_START,
              disturbance_rate_hz=D.DISTURBANCE_RATE_HZ, max_delay=0, record=False, initial=D.INITIAL,
-             allocation=D.ALLOCATION, early_stop=D.EARLY_STOP, attitude=D.ATTITUDE) -> Sim:
+             allocation=D.ALLOCATION, early_stop=D.EARLY_STOP, attitude=D.ATTITUDE, actuator_dynamics=True) -> Sim:
     """Validate the rates (s, Hz) and build the static Sim; ``control_dt`` None: ``dt``; ``attitude``
-    'euler' | 'so3' (``omnijax.attitude``)."""
+    'euler' | 'so3' (``omnijax.attitude``); ``actuator_dynamics`` False: the cell has no actuator
+    lag or rate limit (``perturbations.actuator_dynamics``), so the rollout skips their solution."""
     cfg = configs.get_config(config) if isinstance(config, str) else config
     kind = control.get_controller(controller)
     configs.require_full_rank(cfg, f"the {kind} controller")
@@ -46,7 +47,7 @@ def make_sim(config, controller, duration=D.DURATION, dt=D.DT, control_dt=D.CONT
     dist_every = max(1, round(1.0 / (disturbance_rate_hz * dt)))
     return Sim(cfg, kind, float(dt), int(n_sub), int(n_steps), int(round(eval_start / control_dt)), int(dist_every),
                int(max_delay), bool(record), initial, allocation=control.get_allocation(allocation),
-               early_stop=bool(early_stop), attitude=attitude)
+               early_stop=bool(early_stop), attitude=attitude, actuator_dynamics=bool(actuator_dynamics))
 
 
 def default_limits(cfg: Configuration, omega_max=D.OMEGA_MAX, angle_max_deg=D.ANGLE_MAX_DEG, dtype=jnp.float32):

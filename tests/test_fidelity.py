@@ -80,6 +80,23 @@ def test_actuator_jump_exchanges_momentum_with_the_body():
     assert float(jnp.max(jnp.abs(y - x))) > 1e-3
 
 
+def test_actuator_shortcut_gives_the_full_solution():
+    """A cell whose perturbations give no actuator a lag or a rate limit flies the static
+    shortcut (``rollout.actuator_stage`` with dynamics False): the same rows as the full
+    closed-form solution, float64, to 1e-10 (Tilt-Hedral, maneuver 3, 0.5 s, actuator errors,
+    mass and the lag-free gyroscopic jumps on)."""
+    specs = ["mass", "bldc_error", "servo_error", "gyroscopic"]
+    assert not perturbations.actuator_dynamics(specs)
+    assert perturbations.actuator_dynamics(["mass", "servo_delay"]) and perturbations.actuator_dynamics(["bldc_delay"])
+    assert not engine.build({"config": "hedral", "perturbations": specs})[0].actuator_dynamics
+    full = setup.make_sim("tilt_hedral", "smc", duration=0.5, eval_start=0.0)
+    cell = setup.make_inputs(full, "m3", perturbations_spec=specs, dtype=F64)
+    a, b = (runner.run_draws(s, cell, 3, np.arange(4), chunk=4) for s in (full, full._replace(actuator_dynamics=False)))
+    assert np.any(a["status"] == 0) and np.ptp(a["bldc_gain_1"]) > 0
+    for k in a:
+        np.testing.assert_allclose(np.asarray(b[k], float), np.asarray(a[k], float), rtol=1e-10, atol=1e-13, err_msg=k)
+
+
 def test_lag_free_rotor_jumps_are_counted_once_in_the_rollout():
     """With the gyroscopic kind and no actuator lag, each command jump moves momentum from the rotors
     to the body once (``plant.rotor_exchange``), not again as a rate: the flight does not depend
