@@ -138,15 +138,19 @@ def state_derivative_so3(p: Params, x, act, a_d, M_d):
 
 def rotor_exchange_so3(cfg, p: Params, x, u_before, u_after):
     """``rotor_exchange`` on the quaternion state: omega_B <- omega_B - J^{-1} dh."""
-    dh = rotor_momentum(cfg, p, u_after) - rotor_momentum(cfg, p, u_before)
-    return x.at[10:13].add(-(dh / p.J))
+    return x.at[10:13].add(-(_momentum_jump(cfg, p, u_before, u_after) / p.J))
+
+
+def _momentum_jump(cfg, p: Params, u_before, u_after):
+    """dh (3,): the change of the rotors' momentum when the actuators jump from u_before to u_after."""
+    return rotor_momentum(cfg, p, u_after) - rotor_momentum(cfg, p, u_before)
 
 
 def rotor_exchange(cfg, p: Params, x, u_before, u_after):
     """The state after an instantaneous jump of the actuators (no lag): the rotors' momentum
     changes by dh, so the body's changes by -dh (total angular momentum kept):
     omega_B <- omega_B - J^{-1} dh, i.e. o_dot <- o_dot - W^{-1} J^{-1} dh. Zero when u is continuous."""
-    dh = rotor_momentum(cfg, p, u_after) - rotor_momentum(cfg, p, u_before)
+    dh = _momentum_jump(cfg, p, u_before, u_after)
     return x.at[9:12].add(-(frames.W_inv(x[3:6]) @ (dh / p.J)))
 
 
