@@ -87,9 +87,12 @@ def specs(unc: str) -> list:
 
 def make(batch: int, unc: str, duration: float, dtype=jnp.float32, record=False):
     """Sim and cell of the workload; every draw flies the whole flight (``early_stop=False``): the
-    figure is the cost of a step, not shortened by draws that diverged (all of batch 1 "all")."""
+    figure is the cost of a step, not shortened by draws that diverged (all of batch 1 "all").
+    The program is the one a sweep's cell with these kinds compiles (``engine.build``): "none"
+    has no actuator lag, so its actuators pass the command through (``Sim.actuator_dynamics``)."""
     sim = setup.make_sim("hedral", "smc", duration=duration, dt=DT, control_dt=DT, eval_start=0.0,
-                     max_delay=perturbations.max_delay_steps(specs(unc), DT), record=record)._replace(early_stop=False)
+                         max_delay=perturbations.max_delay_steps(specs(unc), DT), record=record,
+                         actuator_dynamics=perturbations.actuator_dynamics(specs(unc)))._replace(early_stop=False)
     cell = setup.make_inputs(sim, "m3", perturbations_spec=specs(unc), dtype=dtype)
     return sim, cell
 

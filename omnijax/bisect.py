@@ -136,13 +136,24 @@ def run_packed(sim, cell, seed, entries, chunk=1024, devices=None) -> list[dict]
     """One runner call for several (draws, kappa[, bounds]) batches, concatenated and padded to a
     whole number of ``chunk`` draws, so that every call of a cell has one compiled shape (a new
     batch shape costs a compilation); returns the results of each batch. ``bounds`` (m, C) or
-    None (inf): the runner's early-stopping bounds (only where failed rows are not reported)."""
+    None (inf): the runner's early-stopping bounds (only where failed rows are not reported).
+
+    A (draw, kappa) pair asked for by several batches (the criterion-sensitivity searches share
+    their brackets with the main search until the criteria disagree) is flown once, with the
+    loosest of its bounds: a flight stopped on that bound has failed every batch's criterion, and
+    one not stopped is the whole flight, so every batch reads the pass flags it would have read."""
     C = len(metrics.DECIDABLE)
     sizes = [len(e[0]) for e in entries]
     idx = np.concatenate([np.asarray(e[0]) for e in entries])
     kap = np.concatenate([np.asarray(e[1], float) for e in entries])
     bnd = np.concatenate([np.full((len(e[0]), C), np.inf) if len(e) < 3 or e[2] is None else
                           np.broadcast_to(np.asarray(e[2], float), (len(e[0]), C)) for e in entries])
+    pairs = np.column_stack([idx.astype(float), kap.reshape(len(idx), -1)])
+    uniq, first, where = np.unique(pairs, axis=0, return_index=True, return_inverse=True)
+    where = where.reshape(-1)
+    loosest = np.full((len(uniq), C), -np.inf)
+    np.maximum.at(loosest, where, np.where(np.isnan(bnd), np.inf, bnd))  # NaN (never stop) as inf
+    idx, kap, bnd = idx[first], kap[first], loosest
     n = len(idx)
     pad = max(chunk, -(-n // chunk) * chunk) - n
     if pad:
@@ -150,8 +161,9 @@ def run_packed(sim, cell, seed, entries, chunk=1024, devices=None) -> list[dict]
         kap = np.concatenate([kap, np.repeat(kap[-1:], pad, axis=0)])
         bnd = np.concatenate([bnd, np.repeat(bnd[-1:], pad, axis=0)])
     res = runner.run_draws(sim, cell, seed, idx, kappa=kap, chunk=chunk, devices=devices, bounds=bnd)
+    res = {k: np.asarray(v)[:n][where] for k, v in res.items()}  # back to every batch's rows
     bounds = np.cumsum([0] + sizes)
-    return [{k: np.asarray(v)[a:b] for k, v in res.items()} for a, b in zip(bounds[:-1], bounds[1:])]
+    return [{k: v[a:b] for k, v in res.items()} for a, b in zip(bounds[:-1], bounds[1:])]
 
 
 def _expand(res: dict | None, sel, n: int, like: dict | None = None) -> dict:

@@ -98,6 +98,32 @@ def test_bisect_rows_do_not_change_and_nothing_recompiles(monkeypatch, max_trace
             assert a.tolist() == b.tolist(), col
 
 
+def test_a_probe_shared_by_two_searches_is_flown_once_with_the_loosest_bound(monkeypatch):
+    """bisect.run_packed: the criterion-sensitivity searches ask for the main search's (draw, kappa)
+    pairs while their brackets agree. Each pair is flown once, with the loosest of its bounds, and
+    every batch reads the pass flags (and, where a draw passes, the rows) of flying it alone."""
+    sim, inputs = engine.build(CELL)
+    base = bisect.baseline(sim, inputs, 0, 1.0, chunk=2)
+    tight, loose = bisect.PassCriterion().scaled(0.5), bisect.PassCriterion().scaled(2.0)
+    draws, kap = np.arange(N), np.array([50.0, 50.0, 30.0, 12.0])
+    entries = [(draws, kap, tight.bounds(base)), (draws[:2], kap[:2], loose.bounds(base)), (draws[2:], kap[2:], None)]
+    alone = [bisect.run_packed(sim, inputs, 0, [e], chunk=N)[0] for e in entries]
+    flown = []
+    real = runner.run_draws
+    monkeypatch.setattr(runner, "run_draws", lambda *a, **k: flown.append(len(a[3])) or real(*a, **k))
+    packed = bisect.run_packed(sim, inputs, 0, entries, chunk=N)
+    assert flown == [N]  # 8 rows asked for, 4 distinct pairs: one chunk of 4 (not 8)
+    for (d, _, _), crit, p, a in zip(entries, (tight, loose, tight), packed, alone):
+        np.testing.assert_array_equal(p["draw"], d)
+        ok = crit.passes(a, base)
+        np.testing.assert_array_equal(crit.passes(p, base), ok)
+        assert_same(p, a, where=ok)
+    assert_same(packed[2], alone[2])  # flown without a bound: the whole flight, every column
+    # Draws 0 and 1 at kappa 50 pass the loose criterion and fail the tight one: flown once, they
+    # must fly on the loose bound (on the tight one they would stop, unfinished, and fail both).
+    assert loose.passes(alone[1], base).all() and not tight.passes(alone[0], base)[:2].any()
+
+
 TINY_UIF = """\
 name: tiny_uif
 draws: 2
