@@ -149,9 +149,9 @@ def run_packed(sim, cell, seed, entries, chunk=1024, devices=None) -> list[dict]
     bnd = np.concatenate([np.full((len(e[0]), C), np.inf) if len(e) < 3 or e[2] is None else
                           np.broadcast_to(np.asarray(e[2], float), (len(e[0]), C)) for e in entries])
     pairs = np.column_stack([idx.astype(float), kap.reshape(len(idx), -1)])
-    uniq, first, where = np.unique(pairs, axis=0, return_index=True, return_inverse=True)
+    _, first, where = np.unique(pairs, axis=0, return_index=True, return_inverse=True)
     where = where.reshape(-1)
-    loosest = np.full((len(uniq), C), -np.inf)
+    loosest = np.full((len(first), C), -np.inf)
     np.maximum.at(loosest, where, np.where(np.isnan(bnd), np.inf, bnd))  # NaN (never stop) as inf
     idx, kap, bnd = idx[first], kap[first], loosest
     n = len(idx)
