@@ -159,7 +159,7 @@ def run_packed(sim, cell, seed, entries, chunk=1024, devices=None) -> list[dict]
     if pad:
         idx = np.concatenate([idx, np.repeat(idx[-1:], pad)])
         kap = np.concatenate([kap, np.repeat(kap[-1:], pad, axis=0)])
-        bnd = np.concatenate([bnd, np.repeat(bnd[-1:], pad, axis=0)])
+        bnd = np.concatenate([bnd, np.full((pad, C), runner.STOP)])  # padding rows stop at once
     res = runner.run_draws(sim, cell, seed, idx, kappa=kap, chunk=chunk, devices=devices, bounds=bnd)
     res = {k: np.asarray(v)[:n][where] for k, v in res.items()}  # back to every batch's rows
     bounds = np.cumsum([0] + sizes)

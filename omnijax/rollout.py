@@ -16,8 +16,13 @@ each a ``lax.scan``): a draw stops at the end of a block once its outcome is dec
 failed (status not ok: its carry is frozen from then on anyway, so nothing changes), or a lower
 bound on one of its ``metrics.DECIDABLE`` columns already exceeds the caller's upper bound
 (``bounds``: the pass criterion of a bisection probe; those draws fail the criterion, and their
-other columns are left unfinished). Under ``vmap`` the loop runs while any draw of the device's
-share is undecided, so a chunk stops when all its draws have.
+other columns are left unfinished). Under ``vmap`` a loop runs every lane while any lane is
+undecided, so the runner's ``rollout_batch`` compacts: once at most half (then a quarter) of a
+device's draws are undecided, it gathers them into a batch of that size and flies only those on.
+A bisection probe whose draws mostly stop early then costs about what its undecided draws cost.
+
+One draw's loop is built from named pieces: ``prepare`` (its ``Lane`` of constants and initial
+``Carry``), ``run_block``, ``undecided`` and ``finish``.
 """
 from __future__ import annotations
 
@@ -87,6 +92,7 @@ class CellInputs(NamedTuple):
 INITIAL_STATES = ("reference", "rest")
 BLOCK_STEPS = 250  # control steps per block of the time loop: a decided draw stops at most this late
 DECIDE_MARGIN = 1e-5  # relative: a lower bound must exceed its upper bound by this much (round-off of the two paths)
+COMPACT_MIN_BATCH = 32  # rollout_batch compacts batches of at least this many draws per device
 
 
 def disturbance(sim: Sim, draw: perturbations.Draw, j):
@@ -209,21 +215,25 @@ def failure_stage(crit: Criteria, x_before, x, pose, u_cmd, alive, status_before
     return jnp.where(alive, status, status_before)
 
 
-def rollout(sim: Sim, cell: CellInputs, kappa, key, quantiles=None, bounds=None):
-    """One draw: (metrics dict, sampled values dict[, time series]). ``kappa`` (scalar or
-    [kappa_t, kappa_r]) scales the controller's robust gain; ``quantiles`` (K,) fixes magnitudes
-    (NaN: random); ``bounds`` (len(metrics.DECIDABLE),) upper bounds past which the draw may stop
-    (module docstring; None or inf: it stops only when it has failed)."""
+class Lane(NamedTuple):
+    """One draw's constants over its flight: what its time loop reads besides the carry."""
+
+    draw: perturbations.Draw
+    model: control.ControlModel  # the controller's nominal model, with the kappa-scaled gains
+    Gb_true: jnp.ndarray  # (6, nv) the true plant's G_b
+    limit: jnp.ndarray  # (len(metrics.DECIDABLE),) the draw stops once a lower bound exceeds this (inf: never)
+
+
+def prepare(sim: Sim, cell: CellInputs, kappa, key, quantiles=None, bounds=None):
+    """(Lane, initial Carry, sampled values dict) of one draw (``rollout``'s arguments)."""
     cfg, nu, f = sim.cfg, sim.cfg.nv, cell.nominal.m.dtype
-    dt, dt_c = jnp.asarray(sim.dt, f), jnp.asarray(sim.dt_c, f)
+    dt_c = jnp.asarray(sim.dt_c, f)
     draw, sampled = perturbations.sample(cell.pert, cell.nominal, cell.limits, key, nu, sim.dt, sim.n_dist,
                                          sim.dt * sim.dist_every, quantiles, cfg.n_rotors)
     rg = control.robust_gain(sim.controller)  # the gain kappa scales (None: kappa does nothing)
     gains = cell.gains if rg is None else cell.gains._replace(**{rg: getattr(cell.gains, rg) * gain_scale(kappa, f)})
     # The allocation knows the actuator ranges and the actuators' rate limits over one control period.
     model = control.control_model(cfg, draw.nominal, gains, cell.limits, draw.act.rate * dt_c)
-    Gb_true = configs.G_b(cfg, draw.plant)
-    crit = cell.crit
     ctrl = control.CONTROLLERS[sim.controller]
 
     ref0 = trajectories.reference(cell.traj, jnp.zeros((), f))
@@ -238,69 +248,147 @@ def rollout(sim: Sim, cell: CellInputs, kappa, key, quantiles=None, bounds=None)
     u_last0 = actuators.applied(draw.act, u0, jnp.zeros_like(u0))[0]
     carry = Carry(x0, ctrl.init(model), act0, u0, u_last0, jnp.bool_(False), metrics.acc_init(nu, f),
                   jnp.int32(metrics.OK), jnp.asarray(jnp.inf, f))
+    bounds = jnp.full(len(metrics.DECIDABLE), jnp.inf, f) if bounds is None else jnp.asarray(bounds, f)
+    return Lane(draw, model, configs.G_b(cfg, draw.plant), bounds + DECIDE_MARGIN * jnp.abs(bounds)), carry, sampled
+
+
+def control_step(sim: Sim, cell: CellInputs, lane: Lane, c: Carry, k):
+    """One control step k of one draw: (next Carry, time-series sample or None)."""
+    cfg, f, draw, crit = sim.cfg, cell.nominal.m.dtype, lane.draw, cell.crit
+    dt, dt_c = jnp.asarray(sim.dt, f), jnp.asarray(sim.dt_c, f)
 
     def plant_step(state, j):
         x, act, acc, u_cmd, u_last, sat_any = state
         act, st = actuator_stage(draw.act, act, u_cmd, dt, sim.actuator_dynamics)
-        x = plant_stage(cfg, draw.plant, Gb_true, x, st, u_last, disturbance(sim, draw, j), draw.M_d, dt,
+        x = plant_stage(cfg, draw.plant, lane.Gb_true, x, st, u_last, disturbance(sim, draw, j), draw.M_d, dt,
                         sim.attitude)
         acc = plant_metrics_stage(cfg, acc, st, dt)
         return (x, act, acc, u_cmd, st.u[2], sat_any | jnp.any(st.sat)), st.u[2]
 
-    def control_step(c: Carry, k):
-        t = k.astype(f) * dt_c
-        ref = trajectories.reference(cell.traj, t)
-        alive = c.status == metrics.OK
-        e_p, e_o = errors_stage(c.x, ref[0], sim.attitude)
-        in_win = (k >= sim.eval_start) & alive
-        out_band = (e_p > crit.settle_pos) | (e_o > crit.settle_att)
-        cstate, u_cmd, lim = control_stage(sim, model, c, ref, dt_c)
-        step = metrics.Step(t, c.x, ref[0], u_cmd, alive.astype(f), in_win.astype(f), dt_c)
-        acc = control_metrics_stage(c.acc, k, t, dt_c, in_win, alive, e_p, e_o, out_band, u_cmd, c.u_prev, lim, step)
-        (x, act, acc, _, u_last, sat), u_app = jax.lax.scan(
-            plant_step, (c.x, c.act, acc, u_cmd, c.u_last, jnp.bool_(False)), k * sim.n_sub + jnp.arange(sim.n_sub))
-        # A failed draw keeps its last good state and metrics.
-        status = failure_stage(crit, c.x, x, ref[0], u_cmd, alive, c.status, sim.attitude)
-        keep = alive & (status == metrics.OK)
-        new = (x, cstate, act, u_cmd, u_last, sat, acc)
-        kept = jax.tree.map(lambda a, b: jnp.where(keep, a, b), new, tuple(c[:7]))
-        nxt = Carry(*kept, status, jnp.where(alive & (status != metrics.OK), t + dt_c, c.fail_time))
-        series = (t, c.x, ref[0], u_cmd, u_app[-1]) if sim.record else None
+    t = k.astype(f) * dt_c
+    ref = trajectories.reference(cell.traj, t)
+    alive = c.status == metrics.OK
+    e_p, e_o = errors_stage(c.x, ref[0], sim.attitude)
+    in_win = (k >= sim.eval_start) & alive
+    out_band = (e_p > crit.settle_pos) | (e_o > crit.settle_att)
+    cstate, u_cmd, lim = control_stage(sim, lane.model, c, ref, dt_c)
+    step = metrics.Step(t, c.x, ref[0], u_cmd, alive.astype(f), in_win.astype(f), dt_c)
+    acc = control_metrics_stage(c.acc, k, t, dt_c, in_win, alive, e_p, e_o, out_band, u_cmd, c.u_prev, lim, step)
+    (x, act, acc, _, u_last, sat), u_app = jax.lax.scan(
+        plant_step, (c.x, c.act, acc, u_cmd, c.u_last, jnp.bool_(False)), k * sim.n_sub + jnp.arange(sim.n_sub))
+    # A failed draw keeps its last good state and metrics.
+    status = failure_stage(crit, c.x, x, ref[0], u_cmd, alive, c.status, sim.attitude)
+    keep = alive & (status == metrics.OK)
+    new = (x, cstate, act, u_cmd, u_last, sat, acc)
+    kept = jax.tree.map(lambda a, b: jnp.where(keep, a, b), new, tuple(c[:7]))
+    nxt = Carry(*kept, status, jnp.where(alive & (status != metrics.OK), t + dt_c, c.fail_time))
+    series = (t, c.x, ref[0], u_cmd, u_app[-1]) if sim.record else None
+    return nxt, series
+
+
+def blocks(sim: Sim):
+    """(control steps per block, number of blocks) of the time loop."""
+    block = min(BLOCK_STEPS, sim.n_steps)
+    return block, -(-sim.n_steps // block)
+
+
+def run_block(sim: Sim, cell: CellInputs, lane: Lane, c: Carry, b):
+    """Control steps of block b: (Carry, series); steps past the flight (the last block's tail) change nothing."""
+    block, _ = blocks(sim)
+
+    def step(c, k):
+        nxt, series = control_step(sim, cell, lane, c, k)
+        if sim.n_steps % block:
+            nxt = jax.tree.map(lambda a, b: jnp.where(k < sim.n_steps, a, b), nxt, c)
         return nxt, series
 
-    window = (sim.n_steps - sim.eval_start) * sim.dt_c
-    block = min(BLOCK_STEPS, sim.n_steps)
-    n_blocks = -(-sim.n_steps // block)
-    if sim.n_steps % block:  # the last block runs past the flight: steps beyond it change nothing
-        def step(c, k):
-            nxt, series = control_step(c, k)
-            return jax.tree.map(lambda a, b: jnp.where(k < sim.n_steps, a, b), nxt, c), series
-    else:
-        step = control_step
+    return jax.lax.scan(step, c, b * block + jnp.arange(block))
 
-    def run_block(c, b):
-        return jax.lax.scan(step, c, b * block + jnp.arange(block))
 
+def eval_window(sim: Sim) -> float:
+    """Length of the evaluation window, s."""
+    return (sim.n_steps - sim.eval_start) * sim.dt_c
+
+
+def undecided(sim: Sim, cell: CellInputs, lane: Lane, c: Carry, b):
+    """Whether the draw runs block b: the flight is not over, it has not failed, and no lower bound
+    on a ``metrics.DECIDABLE`` column has passed its limit."""
+    low = metrics.lower_bounds(c.acc, cell.nominal, sim.duration, eval_window(sim), sim.n_steps - sim.eval_start,
+                               sim.n_steps * sim.n_sub, sim.cfg.n_rotors)
+    return (b < blocks(sim)[1]) & (c.status == metrics.OK) & ~jnp.any(low > lane.limit)
+
+
+def finish(sim: Sim, cell: CellInputs, final: Carry, kappa):
+    """The metrics dict of one draw from its final carry (``metrics.finish``), with status and kappa."""
+    f = cell.nominal.m.dtype
+    out = metrics.finish(final.acc, cell.nominal, sim.duration, eval_window(sim), final.status, final.fail_time,
+                         sim.cfg.n_rotors)
+    kap = jnp.asarray(kappa, f)
+    out.update(status=final.status, **({"kappa": kap} if kap.ndim == 0 else {"kappa_t": kap[0], "kappa_r": kap[1]}))
+    return out
+
+
+def rollout(sim: Sim, cell: CellInputs, kappa, key, quantiles=None, bounds=None):
+    """One draw: (metrics dict, sampled values dict[, time series]). ``kappa`` (scalar or
+    [kappa_t, kappa_r]) scales the controller's robust gain; ``quantiles`` (K,) fixes magnitudes
+    (NaN: random); ``bounds`` (len(metrics.DECIDABLE),) upper bounds past which the draw may stop
+    (module docstring; None or inf: it stops only when it has failed)."""
+    lane, carry, sampled = prepare(sim, cell, kappa, key, quantiles, bounds)
+    _, n_blocks = blocks(sim)
     if sim.record or not sim.early_stop:
-        final, series = jax.lax.scan(run_block, carry, jnp.arange(n_blocks))
+        final, series = jax.lax.scan(lambda c, b: run_block(sim, cell, lane, c, b), carry, jnp.arange(n_blocks))
         if sim.record:
             series = jax.tree.map(lambda a: a.reshape((-1,) + a.shape[2:])[:sim.n_steps], series)
     else:
-        bounds = jnp.full(len(metrics.DECIDABLE), jnp.inf, f) if bounds is None else jnp.asarray(bounds, f)
-        limit = bounds + DECIDE_MARGIN * jnp.abs(bounds)
-
-        def undecided(state):
-            b, c = state
-            low = metrics.lower_bounds(c.acc, cell.nominal, sim.duration, window, sim.n_steps - sim.eval_start,
-                                       sim.n_steps * sim.n_sub, cfg.n_rotors)
-            return (b < n_blocks) & (c.status == metrics.OK) & ~jnp.any(low > limit)
-
-        _, final = jax.lax.while_loop(undecided, lambda s: (s[0] + 1, run_block(s[1], s[0])[0]),
+        _, final = jax.lax.while_loop(lambda s: undecided(sim, cell, lane, s[1], s[0]),
+                                      lambda s: (s[0] + 1, run_block(sim, cell, lane, s[1], s[0])[0]),
                                       (jnp.int32(0), carry))
-    out = metrics.finish(final.acc, cell.nominal, sim.duration, window, final.status, final.fail_time,
-                         cfg.n_rotors)
-    kap = jnp.asarray(kappa, f)
-    out.update(status=final.status, **({"kappa": kap} if kap.ndim == 0 else {"kappa_t": kap[0], "kappa_r": kap[1]}))
+    out = finish(sim, cell, final, kappa)
     if sim.record:
         return out, sampled, series
     return out, sampled
+
+
+def compaction_windows(batch: int) -> tuple:
+    """The lane counts a batch of ``batch`` draws is compacted to as its draws are decided
+    (``rollout_batch``): half, then a quarter of the batch, from ``COMPACT_MIN_BATCH`` draws up;
+    none below. Each is one more copy of the block loop in the compiled program."""
+    return (batch // 2, batch // 4) if batch >= COMPACT_MIN_BATCH else ()
+
+
+def rollout_batch(sim: Sim, cell: CellInputs, kappas, keys, quantiles=None, bounds=None):
+    """``vmap(rollout)`` over a batch (leading axis) with the same rows, in which decided draws stop
+    costing time: under vmap a loop runs every lane while any lane is undecided, so once at most
+    w lanes are (``compaction_windows``), those are gathered into a batch of w and the loop goes
+    on with it alone; their carries are scattered back at the end. Each draw runs exactly the
+    blocks it runs alone (a decided draw's carry is frozen), so its metrics are the same."""
+    n = keys.shape[0]
+    if sim.record or not sim.early_stop or not compaction_windows(n):
+        return jax.vmap(lambda k, key, q, b: rollout(sim, cell, k, key, q, b))(kappas, keys, quantiles, bounds)
+    lanes, carry, sampled = jax.vmap(lambda k, key, q, b: prepare(sim, cell, k, key, q, b))(
+        kappas, keys, quantiles, bounds)
+    und = jax.vmap(lambda lane, c, b: undecided(sim, cell, lane, c, b), in_axes=(0, 0, None))
+    blk = jax.vmap(lambda lane, c, b: run_block(sim, cell, lane, c, b)[0], in_axes=(0, 0, None))
+
+    def select(mask, new, old):
+        return jax.tree.map(lambda a, b: jnp.where(mask.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), new, old)
+
+    def run(lanes, carry, b, cap):  # blocks while more than ``cap`` lanes are undecided
+        def body(s):
+            b, c = s
+            return b + 1, select(und(lanes, c, b), blk(lanes, c, b), c)
+
+        return jax.lax.while_loop(lambda s: jnp.sum(und(lanes, s[1], s[0])) > cap, body, (b, carry))
+
+    def phases(lanes, carry, b, windows):
+        if not windows:
+            return run(lanes, carry, b, 0)[1]
+        w = windows[0]
+        b, carry = run(lanes, carry, b, w)
+        idx = jnp.argsort((~und(lanes, carry, b)).astype(jnp.int32), stable=True)[:w]  # the undecided lanes first
+        take = lambda t: jax.tree.map(lambda a: a[idx], t)  # noqa: E731
+        sub = phases(take(lanes), take(carry), b, windows[1:])
+        return jax.tree.map(lambda a, s: a.at[idx].set(s), carry, sub)
+
+    final = phases(lanes, carry, jnp.int32(0), compaction_windows(n))
+    return jax.vmap(lambda c, k: finish(sim, cell, c, k))(final, kappas), sampled

@@ -1,7 +1,8 @@
 """The chunked, vmapped runner: thousands of draws of one cell, on every local device.
 
-Chunks have a fixed shape (the last one padded), so one compilation serves a whole cell,
-and every cell that shares its static ``Sim``. Draw ``i`` always uses the key
+Chunks have a fixed shape (the last one padded with rows that stop before their first block),
+so one compilation serves a whole cell, and every cell that shares its static ``Sim``. A chunk's
+rows are dealt to the devices in turn, so each device gets its share of the real rows. Draw ``i`` always uses the key
 ``fold_in(PRNGKey(seed), i)``, so rows do not depend on chunk size or device count.
 """
 from __future__ import annotations
@@ -15,7 +16,7 @@ from jax.sharding import Mesh, PartitionSpec as P
 
 from . import compiled, defaults as D, perturbations
 from .metrics import DECIDABLE
-from .rollout import CellInputs, Sim, rollout
+from .rollout import CellInputs, Sim, rollout_batch
 
 
 @compiled.cached
@@ -25,7 +26,7 @@ def _chunk_fn(sim: Sim, devices: tuple) -> Callable:
 
     def per_device(cell, kappas, idx, seed, quantiles, bounds):
         keys = jax.vmap(lambda i: perturbations.draw_key(seed, i))(idx)
-        return jax.vmap(lambda k, key, q, b: rollout(sim, cell, k, key, q, b))(kappas, keys, quantiles, bounds)
+        return rollout_batch(sim, cell, kappas, keys, quantiles, bounds)
 
     mesh = Mesh(np.array(devices), ("d",))
     fn = jax.shard_map(per_device, mesh=mesh, in_specs=(P(), P("d"), P("d"), P(), P("d"), P("d")), out_specs=P("d"),
@@ -33,10 +34,21 @@ def _chunk_fn(sim: Sim, devices: tuple) -> Callable:
     return jax.jit(fn)
 
 
-def _padded(a, start: int, size: int) -> np.ndarray:
-    """Rows start..start+size of a, the last chunk padded with copies of its last row (fixed shape)."""
+STOP = -1e30  # the early-stopping bound of a padding row: every lower bound exceeds it
+
+
+def _padded(a, start: int, size: int, fill=None) -> np.ndarray:
+    """Rows start..start+size of a, the last chunk padded (fixed shape) with copies of its last row,
+    or with ``fill``."""
     part = a[start:start + size]
-    return np.concatenate([part, np.repeat(part[-1:], size - len(part), axis=0)])
+    pad = np.repeat(part[-1:], size - len(part), axis=0)
+    return np.concatenate([part, pad if fill is None else np.full_like(pad, fill)])
+
+
+def _spread(size: int, nd: int) -> np.ndarray:
+    """The order of a chunk's rows that deals them to the devices in turn (device d gets rows d,
+    d + nd, ...): real rows and padding are shared evenly, so no device waits on a fuller one."""
+    return np.arange(size).reshape(size // nd, nd).T.reshape(-1)
 
 
 def local_devices(n: int | None = None) -> tuple:
@@ -70,13 +82,16 @@ def run_draws(sim: Sim, cell: CellInputs, seed: int, draws, kappa=D.KAPPA, chunk
     size = -(-min(chunk, n) // nd) * nd
     fn = _chunk_fn(sim, devices)
     f = cell.nominal.m.dtype
+    order = _spread(size, nd)
+    back = np.argsort(order)
     parts = []
     for start in range(0, n, size):
         pad = size - len(draws[start:start + size])
-        idx, kap, qs, bs = (_padded(a, start, size) for a in (draws, kappas, quantiles, bounds))
+        idx, kap, qs = (_padded(a, start, size)[order] for a in (draws, kappas, quantiles))
+        bs = _padded(bounds, start, size, fill=STOP)[order]  # padding rows stop before their first block
         out = fn(cell, jnp.asarray(kap, f), jnp.asarray(idx, jnp.uint32), jnp.uint32(seed), jnp.asarray(qs, f),
                  jnp.asarray(bs, f))
-        out = jax.tree.map(lambda a, n=size - pad: np.asarray(a)[:n], out)
+        out = jax.tree.map(lambda a, n=size - pad: np.asarray(a)[back][:n], out)
         parts.append(out)
         if on_chunk is not None:
             on_chunk(min(start + size, n), n)

@@ -19,7 +19,7 @@ jax.config.update("jax_numpy_rank_promotion", "raise")
 @pytest.fixture
 def max_traces(monkeypatch):
     """``max_traces(n)``: from here on the test fails if the runner traces its rollout more than n
-    times (chex.assert_max_traces around ``runner.rollout``; compiled chunk functions dropped first)."""
+    times (chex.assert_max_traces around ``runner.rollout_batch``; compiled chunk functions dropped first)."""
     import chex
 
     from omnijax import compiled, runner
@@ -27,7 +27,7 @@ def max_traces(monkeypatch):
     def limit(n):
         compiled.clear()
         chex.clear_trace_counter()
-        monkeypatch.setattr(runner, "rollout", chex.assert_max_traces(runner.rollout, n=n))
+        monkeypatch.setattr(runner, "rollout_batch", chex.assert_max_traces(runner.rollout_batch, n=n))
 
     yield limit
     compiled.clear()  # no executable built around the counting wrapper outlives the test

@@ -76,6 +76,17 @@ def test_core_bench_tiny(tmp_path):
         assert c["matmul_peak_flops"] > 0
 
 
+def test_compaction_bench_tiny(tmp_path):
+    """compaction.py end to end: one chunk of 64 rows (compacted per device), a short flight."""
+    out = tmp_path / "compaction.json"
+    subprocess.run([sys.executable, str(BENCH / "compaction.py"), "--config", "hedral", "--rows", "64",
+                    "--real", "64,4", "--duration", "0.6", "--repeats", "1", "--json", str(out)], check=True,
+                   cwd=tmp_path, timeout=600, capture_output=True)
+    recs = json.loads(out.read_text())
+    assert [(r["rows"], r["real"]) for r in recs] == [(64, 64), (64, 4)]
+    assert all(r["wall_s"] > 0 and r["first_call_s"] > 0 for r in recs)
+
+
 def test_core_targets_lines():
     core = _load("core")
     assert core.rate_prior(1) < core.rate_prior(4096)

@@ -15,11 +15,13 @@ import subprocess
 import sys
 from pathlib import Path
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 import pytest
 
-from omnijax import bisect, engine, metrics, rollout, runner
+from omnijax import bisect, engine, metrics, perturbations, rollout, runner
 
 # bldc_error draws differ (random signs and sizes); at kappa = 1 most diverge, at 30 some pass.
 CELL = dict(config="hedral", controller="smc", maneuver="m3", params={}, gains={}, seed=0,
@@ -69,20 +71,51 @@ def test_decided_draws_stop_and_pass_flags_do_not_change():
     assert stopped > 0, "no draw was stopped on the criterion: the test does not exercise early stopping"
 
 
+def test_a_compacted_batch_gives_every_draw_the_rows_it_has_alone():
+    """rollout_batch: once at most w of its draws are undecided (``compaction_windows``: half,
+    then a quarter of the batch), those are gathered into a batch of w and only it flies on; the
+    carries are scattered back at the end. Every row must be vmap(rollout)'s, in float64."""
+    sim, inputs = engine.build({**CELL, "sim": {**CELL["sim"], "duration": 3.0, "eval_start": 0.0}})
+    B = rollout.COMPACT_MIN_BATCH
+    assert rollout.compaction_windows(B) == (B // 2, B // 4)
+    keys = jax.vmap(lambda i: perturbations.draw_key(0, i))(jnp.arange(B, dtype=jnp.uint32))
+    kappas, q = jnp.full(B, 30.0), jnp.full((B, len(perturbations.NAMES)), jnp.nan)
+    # Three draws in four must keep their peak position error at 0: they stop after the first
+    # block, leaving a quarter of the batch, which is compacted twice and flies the whole flight.
+    tight = np.arange(B) % 4 != 1
+    bounds = np.full((B, len(metrics.DECIDABLE)), np.inf)
+    bounds[tight, metrics.DECIDABLE.index("max_pos")] = 0.0
+    alone = jax.jit(lambda b: jax.vmap(lambda k, key, qq, bb: rollout.rollout(sim, inputs, k, key, qq, bb))(
+        kappas, keys, q, b))
+    batch = jax.jit(lambda b: rollout.rollout_batch(sim, inputs, kappas, keys, q, b))
+    for got, ref in zip(batch(bounds), alone(bounds)):
+        assert_same(got, ref)
+    whole = alone(np.full_like(bounds, np.inf))[0]
+    assert_same(batch(bounds)[0], whole, where=~tight)  # the quarter flew the whole flight
+    assert np.all(np.asarray(batch(bounds)[0]["rms_pos"])[tight] != np.asarray(whole["rms_pos"])[tight]), \
+        "the tight draws did not stop early: the test does not exercise compaction"
+
+
 def test_bisect_rows_do_not_change_and_nothing_recompiles(monkeypatch, max_traces):
     draws = np.arange(N)
     seen = []  # per runner call: the draws that may stop on the criterion
     real = runner.run_draws
-    monkeypatch.setattr(runner, "run_draws", lambda *a, **k: seen.append(np.isfinite(k["bounds"]).any(axis=1)
-                                                                          if k.get("bounds") is not None else None)
-                        or real(*a, **k))
+    # rows that may stop on a criterion (padding rows, bound runner.STOP, stop before flying)
+    monkeypatch.setattr(runner, "run_draws", lambda *a, **k: seen.append(
+        (np.isfinite(k["bounds"]) & (k["bounds"] != runner.STOP)).any(axis=1) if k.get("bounds") is not None
+        else None) or real(*a, **k))
     max_traces(2)  # one per batch shape (the baseline's and the probes'), never per probe or bound
     es = engine.run_chunk(CELL, draws, chunk=N)
     calls = len(seen)
     assert seen[0] is None and any(s is not None and s.any() for s in seen)  # baseline whole; probes may stop
-    cert_hold = seen[-1]  # the certificate's batch may stop, the held-out one (status reported) not
-    assert cert_hold[:N].all() and not cert_hold[N:2 * N].any()
     engine.run_chunk(CELL, draws, chunk=N)  # a second search: no new trace
+    # The certificate's batch may stop on the criterion; the held-out one (status reported) may not.
+    # (In this cell some draw is unreachable, so no certificate is flown above: fly one here.)
+    sim, inputs = engine.build(CELL)
+    base = bisect.baseline(sim, inputs, 0, 1.0, chunk=2)
+    seen.clear()
+    bisect.certify(sim, inputs, 0, draws, bisect.PassCriterion(), base, np.full(N, 30.0), np.zeros(N, bool), chunk=N)
+    assert len(seen) == 1 and len(seen[0]) == 2 * N and seen[0][:N].all() and not seen[0][N:].any()
     assert es["status"].dtype.kind == "i"
     full_search(monkeypatch)
     seen.clear()
