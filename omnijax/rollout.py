@@ -373,22 +373,24 @@ def rollout_batch(sim: Sim, cell: CellInputs, kappas, keys, quantiles=None, boun
     def select(mask, new, old):
         return jax.tree.map(lambda a, b: jnp.where(mask.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), new, old)
 
-    def run(lanes, carry, b, cap):  # blocks while more than ``cap`` lanes are undecided
+    def run(lanes, carry, b, u, cap):  # blocks while more than ``cap`` lanes are undecided (mask u)
         def body(s):
-            b, c = s
-            return b + 1, select(und(lanes, c, b), blk(lanes, c, b), c)
+            b, c, u = s
+            c = select(u, blk(lanes, c, b), c)
+            return b + 1, c, und(lanes, c, b + 1)
 
-        return jax.lax.while_loop(lambda s: jnp.sum(und(lanes, s[1], s[0])) > cap, body, (b, carry))
+        return jax.lax.while_loop(lambda s: jnp.sum(s[2]) > cap, body, (b, carry, u))
 
-    def phases(lanes, carry, b, windows):
+    def phases(lanes, carry, b, u, windows):
         if not windows:
-            return run(lanes, carry, b, 0)[1]
+            return run(lanes, carry, b, u, 0)[1]
         w = windows[0]
-        b, carry = run(lanes, carry, b, w)
-        idx = jnp.argsort((~und(lanes, carry, b)).astype(jnp.int32), stable=True)[:w]  # the undecided lanes first
+        b, carry, u = run(lanes, carry, b, u, w)
+        idx = jnp.argsort((~u).astype(jnp.int32), stable=True)[:w]  # the undecided lanes first
         take = lambda t: jax.tree.map(lambda a: a[idx], t)  # noqa: E731
-        sub = phases(take(lanes), take(carry), b, windows[1:])
+        sub = phases(take(lanes), take(carry), b, u[idx], windows[1:])
         return jax.tree.map(lambda a, s: a.at[idx].set(s), carry, sub)
 
-    final = phases(lanes, carry, jnp.int32(0), compaction_windows(n))
+    b0 = jnp.int32(0)
+    final = phases(lanes, carry, b0, und(lanes, carry, b0), compaction_windows(n))
     return jax.vmap(lambda c, k: finish(sim, cell, c, k))(final, kappas), sampled

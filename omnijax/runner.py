@@ -2,8 +2,9 @@
 
 Chunks have a fixed shape (the last one padded with rows that stop before their first block),
 so one compilation serves a whole cell, and every cell that shares its static ``Sim``. A chunk's
-rows are dealt to the devices in turn, so each device gets its share of the real rows. Draw ``i`` always uses the key
-``fold_in(PRNGKey(seed), i)``, so rows do not depend on chunk size or device count.
+rows are dealt to the devices in turn, so each device gets its share of the real rows. Draw
+``i`` always uses the key ``fold_in(PRNGKey(seed), i)``, so rows do not depend on chunk size or
+device count.
 """
 from __future__ import annotations
 
