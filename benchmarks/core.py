@@ -73,7 +73,7 @@ NOTE = ("1 draw-step = reference + SMC (closed-form inverse dynamics, G_b^+ matv
         "inverse map) + actuator model (delay line, lag, rate limit, gain, clamp) + body wrench "
         "(+ gyroscopic moment) + RK4 of the 12-state Euler-angle rigid body with disturbance, "
         "dt = 1 ms + metric accumulators + failure checks; float32")
-TARGETS = dict(none=2e6, all=1.5e6, numpy_per_core=100.0, crazyflow=1.0, compile_s=20.0)
+TARGETS = dict(none=6e6, all=5e6, numpy_per_core=100.0, crazyflow=1.0, compile_s=20.0)  # the speed issue's
 
 
 def rate_prior(batch: int) -> float:
@@ -284,6 +284,11 @@ def targets(core_json, crazyflow_json=None, reference_json=None) -> list:
         if "all" in at:
             ratio = at["all"]["draw_steps_per_s_best"] / cf4[0]["steps_per_s"]
             line("omnijax / crazyflow @4096 (all)", ratio, TARGETS["crazyflow"], ratio >= TARGETS["crazyflow"], " x")
+        # crazyflow runs on one core (benchmarks/README.md); omnijax on n_devices
+        for unc in (u for u in UNCERTAINTIES if u in at):
+            ratio = at[unc]["draw_steps_per_s_best"] / at[unc]["n_devices"] / cf4[0]["steps_per_s"]
+            line(f"omnijax per core / crazyflow @4096 ({unc})", ratio, TARGETS["crazyflow"],
+                 ratio >= TARGETS["crazyflow"], " x")
     ref = _load(reference_json)
     if ref and "none" in at:
         ncores = at["none"]["n_devices"]

@@ -14,6 +14,8 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
+from . import fusion
+
 
 class ActuatorParams(NamedTuple):
     tau: jnp.ndarray  # (nu,) s, first-order time constants (0: none)
@@ -94,6 +96,11 @@ def integral(g: Segment, T):
 
 
 def stages(g: Segment, dt):
+    """(y, y') at the RK4 stage times (``_stages``), kept (``fusion.kept``): computed once."""
+    return fusion.kept(lambda g: _stages(g, dt), g)
+
+
+def _stages(g: Segment, dt):
     """(y, y') at the RK4 stage times 0, dt/2, dt, the first one replaced by the value that makes
     the RK4 (Simpson) weights 1/6, 4/6, 1/6 reproduce the exact integrals of y and y' over the step:
     y_0 = 6 mean(y) - 4 y(dt/2) - y(dt). For a lag slower than the step this differs from y(0) by

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import jax.numpy as jnp
 import numpy as np
 
-from . import frames
+from . import frames, fusion
 from .params import Params
 
 QUAD_ARMS = ((1.0, 0.0), (-1.0, 0.0), (0.0, -1.0), (0.0, 1.0))  # r_n = [l*ARM_DIR, e] of the paper's four
@@ -165,7 +165,11 @@ def inverse(cfg: Configuration, v):
     """v -> u, the exact inverse of ``forward`` (eq. ucomp; NOTES point 2 for Tilt-Hedral).
 
     atan2 keeps a negative vertical component on its own side; omega >= 0 always. A fixed rotor
-    cannot thrust backwards: omega = sqrt(max(v, 0))."""
+    cannot thrust backwards: omega = sqrt(max(v, 0)). Kept (``fusion.kept``): computed once."""
+    return fusion.kept(lambda v: _inverse(cfg, v), v)
+
+
+def _inverse(cfg: Configuration, v):
     n = cfg.n_rotors
     if cfg.nv == n:
         return jnp.sqrt(jnp.maximum(v, 0.0))

@@ -4,7 +4,11 @@
 ``omega_B = W(o) o_dot`` (eq. omegaxyz); ``W`` is singular at theta = +-90 deg.
 All functions are closed form: no matrix inverse.
 """
+from typing import NamedTuple
+
 import jax.numpy as jnp
+
+from . import fusion
 
 
 def Rx(a):
@@ -25,11 +29,34 @@ def Rz(a):
     return jnp.array([[c, s, z], [-s, c, z], [z, z, o]])
 
 
+class Trig(NamedTuple):
+    """The sines and cosines of o = (phi, theta, psi), and 1 / cos theta: what R_O, W, W^-1 and
+    W_dot o_dot are built from. ``trig(o)`` computes them once for all four."""
+
+    cf: jnp.ndarray
+    sf: jnp.ndarray
+    ct: jnp.ndarray
+    st: jnp.ndarray
+    cp: jnp.ndarray
+    sp: jnp.ndarray
+    sec_t: jnp.ndarray  # 1 / cos theta
+
+
+def _trig(o):
+    ct = jnp.cos(o[1])
+    return Trig(jnp.cos(o[0]), jnp.sin(o[0]), ct, jnp.sin(o[1]), jnp.cos(o[2]), jnp.sin(o[2]), 1.0 / ct)
+
+
+def trig(o) -> Trig:
+    """``Trig`` of the Euler angles o (3,), kept (``fusion.kept``): computed once, however many
+    matrices read it. A ``Trig`` is returned as it is."""
+    return o if isinstance(o, Trig) else fusion.kept(_trig, o)
+
+
 def R_O(o):
-    """Inertial-to-body rotation, eq. (R0): Rx(phi) Ry(theta) Rz(psi), in closed form."""
-    cf, sf = jnp.cos(o[0]), jnp.sin(o[0])
-    ct, st = jnp.cos(o[1]), jnp.sin(o[1])
-    cp, sp = jnp.cos(o[2]), jnp.sin(o[2])
+    """Inertial-to-body rotation, eq. (R0): Rx(phi) Ry(theta) Rz(psi), in closed form; o: the angles
+    (3,) or their ``Trig``."""
+    cf, sf, ct, st, cp, sp, _ = trig(o)
     return jnp.array(
         [
             [ct * cp, ct * sp, -st],
@@ -41,24 +68,22 @@ def R_O(o):
 
 def W(o):
     """Euler-rate to body-rate map, omega_B = W o_dot, columns [Rx e1 | Rx Ry e2 | R_O e3]."""
-    cf, sf = jnp.cos(o[0]), jnp.sin(o[0])
-    ct, st = jnp.cos(o[1]), jnp.sin(o[1])
+    cf, sf, ct, st = trig(o)[:4]
     z, one = jnp.zeros_like(cf), jnp.ones_like(cf)
     return jnp.array([[one, z, -st], [z, cf, sf * ct], [z, -sf, cf * ct]])
 
 
 def W_inv(o):
     """Closed-form inverse of W (det W = cos theta)."""
-    cf, sf = jnp.cos(o[0]), jnp.sin(o[0])
-    ct, st = jnp.cos(o[1]), jnp.sin(o[1])
+    tr = trig(o)
+    cf, sf, st, sec = tr.cf, tr.sf, tr.st, tr.sec_t
     z, one = jnp.zeros_like(cf), jnp.ones_like(cf)
-    return jnp.array([[one, sf * st / ct, cf * st / ct], [z, cf, -sf], [z, sf / ct, cf / ct]])
+    return jnp.array([[one, sf * st * sec, cf * st * sec], [z, cf, -sf], [z, sf * sec, cf * sec]])
 
 
 def W_dot_odot(o, od):
     """dW/dt o_dot: the velocity-product term of alpha_B = W o_ddot + W_dot o_dot (eq. alpha)."""
-    cf, sf = jnp.cos(o[0]), jnp.sin(o[0])
-    ct, st = jnp.cos(o[1]), jnp.sin(o[1])
+    cf, sf, ct, st = trig(o)[:4]
     fd, td, pd = od[0], od[1], od[2]
     return jnp.array(
         [

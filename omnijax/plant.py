@@ -7,7 +7,7 @@ the same physics on the unit quaternion (``*_so3``).
 """
 import jax.numpy as jnp
 
-from . import configs, frames, quaternion
+from . import configs, frames, fusion, quaternion
 from .params import Params
 
 
@@ -22,6 +22,11 @@ def _unit_axes(cfg, u, u_dot):
     n = cfg.n_rotors
     if cfg.n_servos == 0:
         return jnp.ones(n, u.dtype), jnp.zeros(n, u.dtype)
+    return fusion.kept(lambda u, u_dot: _servo_axes(cfg, u, u_dot), u, u_dot)
+
+
+def _servo_axes(cfg, u, u_dot):
+    n = cfg.n_rotors
     b, bd = u[n:2 * n], u_dot[n:2 * n]
     sb, cb = jnp.sin(b), jnp.cos(b)
     if cfg.nv == 2 * n:
@@ -86,7 +91,7 @@ def gyroscopic_moment(cfg, p: Params, x, u, u_dot):
 
 def accelerations_from_wrench(p: Params, x, wrench_B, a_d=None):
     """x_ddot (6,) from the body wrench about the CoG, plus the disturbance a_d (6,)."""
-    o, od = x[3:6], x[9:12]
+    o, od = frames.trig(x[3:6]), x[9:12]
     R = frames.R_O(o)
     p_dd = R.T @ (wrench_B[0:3] / p.m) + jnp.array([0.0, 0.0, -1.0], dtype=x.dtype) * p.g
     w = frames.W(o) @ od
@@ -113,7 +118,7 @@ def state_derivative_actuated(p: Params, x, act, a_d, M_d):
     """x_dot given ``act`` = ``actuation(...)`` (wrench, h, dh/dt): the rigid body with the
     propellers' full reaction -(omega_B x h + dh/dt) and the external torque M_d (eq. orient dyn)."""
     wrench, h, h_dot = act
-    o, od = x[3:6], x[9:12]
+    o, od = frames.trig(x[3:6]), x[9:12]
     R = frames.R_O(o)
     p_dd = R.T @ (wrench[0:3] / p.m) + jnp.array([0.0, 0.0, -1.0], dtype=x.dtype) * p.g
     w = frames.W(o) @ od
@@ -161,7 +166,7 @@ def affine_b(p: Params, x):
 
 def T_matrix(p: Params, x):
     """T(x) = blkdiag(R_O^T / m, W^{-1} J^{-1}) (6, 6), so that G = T G_b."""
-    o = x[3:6]
+    o = frames.trig(x[3:6])
     top = frames.R_O(o).T / p.m
     bot = frames.W_inv(o) / p.J[None, :]
     z = jnp.zeros((3, 3), dtype=x.dtype)
@@ -181,7 +186,7 @@ def state_derivative(p: Params, x, wrench_B, a_d):
 def inverse_dynamics(p: Params, x, acc):
     """The body wrench that gives x_ddot = acc, T(x)^{-1} (acc - b(x)), in closed form:
     [m R_O (p_ddot + g e_z); J (W o_ddot + W_dot o_dot) + omega x J omega]. No 1/cos(theta)."""
-    o, od = x[3:6], x[9:12]
+    o, od = frames.trig(x[3:6]), x[9:12]
     Wm = frames.W(o)
     w = Wm @ od
     force = p.m * (frames.R_O(o) @ (acc[0:3] + jnp.array([0.0, 0.0, 1.0], dtype=x.dtype) * p.g))

@@ -78,6 +78,7 @@ def desired(o_d, o_d_dot, o_d_ddot):
     """The reference attitude as (R_O(o_d), omega_d, omega_d'): the paper's Z-Y-X reference
     angles give a smooth body-frame reference at every angle, omega_d = W(o_d) o_d' and
     omega_d' = W(o_d) o_d'' + W'(o_d) o_d' (eq. alpha); only W^{-1} is singular, and it is not used."""
+    o_d = frames.trig(o_d)
     Wd = frames.W(o_d)
     return frames.R_O(o_d), Wd @ o_d_dot, Wd @ o_d_ddot + frames.W_dot_odot(o_d, o_d_dot)
 

@@ -21,6 +21,10 @@ undecided, so the runner's ``rollout_batch`` compacts: once at most half (then a
 device's draws are undecided, it gathers them into a batch of that size and flies only those on.
 A bisection probe whose draws mostly stop early then costs about what its undecided draws cost.
 
+The step runs inside ``fusion.barrier(cell.barrier)``: the values its fusions share (the Euler
+angles' trig per RK4 stage, each stage's derivative, the servo axes, the inverse map, the actuator
+stage values) are computed once (``fusion.kept``); ``barrier=None`` gives the same rows, slower.
+
 One draw's loop is built from named pieces: ``prepare`` (its ``Lane`` of constants and initial
 ``Carry``), ``run_block``, ``undecided`` and ``finish``.
 """
@@ -31,7 +35,18 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from . import actuators, attitude as A, configs, control, defaults as D, metrics, perturbations, plant, trajectories
+from . import (
+    actuators,
+    attitude as A,
+    configs,
+    control,
+    defaults as D,
+    fusion,
+    metrics,
+    perturbations,
+    plant,
+    trajectories,
+)
 from .configs import Configuration
 from .integrate import rk4_step_inputs, simpson
 from .params import Params
@@ -87,6 +102,7 @@ class CellInputs(NamedTuple):
     pert: perturbations.PerturbationSet
     limits: tuple  # (lo (nu,), hi (nu,)) actuator bounds
     crit: Criteria
+    barrier: jnp.ndarray = True  # bool, traced: the predicate of the fusion barriers (``omnijax.fusion``; None: none)
 
 
 INITIAL_STATES = ("reference", "rest")
@@ -188,9 +204,13 @@ def plant_stage(cfg: Configuration, p: Params, Gb, x, st: Stages, u_last, a_d, M
     actuators do at the three stage times does not depend on the body's state. On SO(3) the same
     physics on the quaternion state, renormalised after the step (``attitude``)."""
     x = A.exchange(attitude)(cfg, p, x, u_last, st.u_start)
-    act0, act_h, act1 = (plant.actuation(cfg, p, Gb, u, ud) for u, ud in zip(st.u, st.u_dot))
+    if st.u[0] is st.u[1] is st.u[2] and st.u_dot[0] is st.u_dot[1] is st.u_dot[2]:  # held over the step
+        act0 = act_h = act1 = plant.actuation(cfg, p, Gb, st.u[0], st.u_dot[0])
+    else:
+        act0, act_h, act1 = (plant.actuation(cfg, p, Gb, u, ud) for u, ud in zip(st.u, st.u_dot))
     f = A.derivative(attitude)
-    return A.project(attitude, rk4_step_inputs(lambda xx, act: f(p, xx, act, a_d, M_d), x, dt, act0, act_h, act1))
+    return A.project(attitude, rk4_step_inputs(lambda xx, act: fusion.kept(f, p, xx, act, a_d, M_d), x, dt,
+                                               act0, act_h, act1))
 
 
 def plant_metrics_stage(cfg: Configuration, acc: metrics.Acc, st: Stages, dt) -> metrics.Acc:
@@ -333,6 +353,11 @@ def rollout(sim: Sim, cell: CellInputs, kappa, key, quantiles=None, bounds=None)
     [kappa_t, kappa_r]) scales the controller's robust gain; ``quantiles`` (K,) fixes magnitudes
     (NaN: random); ``bounds`` (len(metrics.DECIDABLE),) upper bounds past which the draw may stop
     (module docstring; None or inf: it stops only when it has failed)."""
+    with fusion.barrier(cell.barrier):
+        return _rollout(sim, cell, kappa, key, quantiles, bounds)
+
+
+def _rollout(sim: Sim, cell: CellInputs, kappa, key, quantiles, bounds):
     lane, carry, sampled = prepare(sim, cell, kappa, key, quantiles, bounds)
     _, n_blocks = blocks(sim)
     if sim.record or not sim.early_stop:
@@ -362,6 +387,11 @@ def rollout_batch(sim: Sim, cell: CellInputs, kappas, keys, quantiles=None, boun
     w lanes are (``compaction_windows``), those are gathered into a batch of w and the loop goes
     on with it alone; their carries are scattered back at the end. Each draw runs exactly the
     blocks it runs alone (a decided draw's carry is frozen), so its metrics are the same."""
+    with fusion.barrier(cell.barrier):
+        return _rollout_batch(sim, cell, kappas, keys, quantiles, bounds)
+
+
+def _rollout_batch(sim: Sim, cell: CellInputs, kappas, keys, quantiles, bounds):
     n = keys.shape[0]
     if sim.record or not sim.early_stop or not compaction_windows(n):
         return jax.vmap(lambda k, key, q, b: rollout(sim, cell, k, key, q, b))(kappas, keys, quantiles, bounds)

@@ -88,4 +88,5 @@ def make_inputs(sim: Sim, maneuver=D.MANEUVER, params: dict | Params | None = No
         pert=perturbations.build(perturbations_spec or [], dtype),
         limits=default_limits(sim.cfg, omega_max, angle_max_deg, dtype),
         crit=default_criteria(dtype, **(criteria or {})),
+        barrier=jnp.bool_(True),
     )

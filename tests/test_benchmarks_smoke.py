@@ -98,14 +98,16 @@ def test_core_targets_from_records(tmp_path):
     core = _load("core")
     base = dict(batch=4096, compile_s=5.0, n_devices=2)
     (tmp_path / "c.json").write_text(json.dumps([
-        dict(base, uncertainties="none", draw_steps_per_s=3e6, draw_steps_per_s_best=3.1e6),
+        dict(base, uncertainties="none", draw_steps_per_s=6e6, draw_steps_per_s_best=6.1e6),
         dict(base, uncertainties="all", draw_steps_per_s=1e6, draw_steps_per_s_best=1.2e6)]))
     (tmp_path / "cf.json").write_text(json.dumps([dict(batch=4096, steps_per_s=1.5e6)]))
     (tmp_path / "r.json").write_text(json.dumps(dict(numpy_steps_per_s=1e4, agreement=dict(
         max_abs_dx=1e-15, steps=10, tol=1e-12, ok=True))))
     text = "\n".join(core.targets(tmp_path / "c.json", tmp_path / "cf.json", tmp_path / "r.json"))
-    assert "@4096, none (best)" in text and "PASS" in text and "FAIL" in text  # all: 1.2e6 < 1.5e6
+    assert "@4096, none (best)" in text and "PASS" in text and "FAIL" in text  # all: 1.2e6 < 5e6
     assert "per core" in text and "agreement" in text
+    per_core = [ln for ln in text.splitlines() if ln.startswith("omnijax per core / crazyflow")]
+    assert len(per_core) == 2 and "2.033" in per_core[0] and per_core[1].endswith("FAIL")  # 3.05e6 / 1.5e6
 
 
 def test_compare_reference_tiny(tmp_path):

@@ -55,7 +55,7 @@ def wrench(model, integral, x, ref, dt_c, saturated=False):
     err = xd - x[0:6]
     integral = _integrate(g, integral, err, dt_c, saturated)
     q = g.kP * err + g.kD * (xd_dot - x[6:12]) + g.kI * integral
-    o = x[3:6]
+    o = frames.trig(x[3:6])
     R = frames.R_O(o)
     c_gc = R @ jnp.array([0.0, 0.0, -1.0], dtype=x.dtype) * (p.m * p.g)  # eq. (grav comp)
     return integral, jnp.concatenate([R @ q[0:3] - c_gc, frames.W(o) @ q[3:6]])

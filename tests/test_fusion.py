@@ -1,0 +1,115 @@
+"""Fusion barriers (``omnijax.fusion``): what they change in the compiled step, and that they
+change no result."""
+import json
+import math
+import re
+
+import jax
+import jax.numpy as jnp
+import metrics_reference
+import numpy as np
+import pytest
+
+from omnijax import frames, fusion, perturbations, plant, precision, rollout, setup
+from omnijax.integrate import rk4_step_inputs
+
+
+def _count(hlo: str, op: str) -> int:
+    return len(re.findall(rf"\s{op}\(", hlo))
+
+
+def test_kept_is_a_plain_call_outside_a_barrier_and_the_same_value_inside():
+    o = jnp.array([0.3, -0.2, 1.1])
+    plain = fusion.kept(frames._trig, o)
+    assert isinstance(plain, frames.Trig)
+    for pred in (True, False):  # both branches are the function: the predicate changes nothing
+        inside = jax.jit(lambda o, p: _with_barrier(p, lambda: frames.trig(o)))(o, pred)
+        np.testing.assert_array_equal(np.asarray(inside), np.asarray(plain))
+    assert jnp.allclose(frames.R_O(o), frames.Rx(o[0]) @ frames.Ry(o[1]) @ frames.Rz(o[2]))
+
+
+def _with_barrier(pred, fn):
+    with fusion.barrier(pred):
+        return fn()
+
+
+def _plant_step_hlo(barrier: bool) -> str:
+    """The optimized HLO of one vmapped RK4 step of the Euler plant with a fixed wrench."""
+    p = setup.default_params(jnp.float32)
+    act = (jnp.zeros(6).at[2].set(15.0), jnp.zeros(3), jnp.zeros(3))
+    z3, z6 = jnp.zeros(3), jnp.zeros(6)
+
+    def step(x, pred):
+        def f(xx, a):
+            return plant.state_derivative_actuated(p, xx, a, z6, z3)
+
+        def rk4():
+            return rk4_step_inputs(f, x, 1e-3, act, act, act)
+        return _with_barrier(pred if barrier else None, rk4)
+
+    x = jnp.zeros((64, 12)).at[:, 3:6].set(0.1)
+    return jax.jit(jax.vmap(step, in_axes=(0, None))).lower(x, True).compile().as_text()
+
+
+def test_the_plant_step_computes_each_sine_once_per_stage():
+    """Without barriers XLA:CPU copies the sines into every fusion that reads them; with them, each
+    RK4 stage computes sin and cos of its three angles once (each appears in both branches of its
+    conditional, hence twice in the text; cos theta also in the fusion of 1 / cos theta)."""
+    kept, fused = _plant_step_hlo(True), _plant_step_hlo(False)
+    assert _count(kept, "conditional") >= 4
+    assert _count(kept, "sine") <= 2 * 3 * 4 and _count(kept, "cosine") <= 2 * 4 * 4
+    runs = _count(kept, "sine") // 2  # sines evaluated per step with barriers (one branch runs)
+    assert _count(fused, "sine") >= 2 * runs, (_count(fused, "sine"), runs)  # 36 against 12 with jax 0.10
+
+
+def test_rows_are_the_same_with_and_without_barriers():
+    """float64, actuator lags and servos (the full actuator solution), every column."""
+    with precision.x64():
+        sim = setup.make_sim("tilt_hedral", "smc", 0.6, eval_start=0.1, max_delay=3)
+        specs = perturbations.normalize([{"kind": "servo_delay", "magnitude": 0.03},
+                                         {"kind": "bldc_error", "magnitude": {"uniform": [0.0, 0.1]}},
+                                         {"kind": "random_disturbance", "magnitude": 0.05}], "p", 0.0)
+        cell = setup.make_inputs(sim, "m3", perturbations_spec=specs, dtype=jnp.float64)
+        keys = jax.vmap(lambda i: perturbations.draw_key(0, i))(jnp.arange(3, dtype=jnp.uint32))
+        run = jax.jit(lambda c, k: jax.vmap(lambda kk: rollout.rollout(sim, c, 1.0, kk)[0])(k))
+        on, off = run(cell, keys), run(cell._replace(barrier=None), keys)
+        for k in on:
+            np.testing.assert_allclose(np.asarray(on[k]), np.asarray(off[k]), rtol=1e-12, atol=1e-15, err_msg=k)
+        assert np.all(np.asarray(on["status"]) == 0)
+
+
+COUNTS = ("rate_limited_frac", "range_limited_frac", "sat_omega_frac", "sat_angle_frac")  # fractions of steps: discrete
+TOTAL_VARIATION = ("chatter_omega", "chatter_beta", "chatter_gamma")  # sums of |u_k - u_(k-1)|
+
+
+def test_metrics_agree_with_the_stored_reference_on_the_shipped_sweeps():
+    """A sample of every shipped sweep's cells (``metrics_reference``), float32, against the rows
+    the engine gave before the barriers: every draw's status identical; for the draws that fly the
+    whole flight, every metric within 1e-5 relative, the limited-step fractions within one control
+    step, the command's total variation (chattering) within 1e-4. The old engine against itself,
+    with the same draws in other lane positions (another chunk), moved chatter by 3.7e-5 and a
+    fraction by one step; a diverging draw's failure time moved by 7 ms, so the metrics of failed
+    draws are chaotic in float32 and only their status is compared."""
+    stored = json.loads(metrics_reference.STORED.read_text())
+    now = metrics_reference.rows()
+    ids = [(r["sweep"], r["cell_id"], r["draw"]) for r in now]
+    assert ids == [(r["sweep"], r["cell_id"], r["draw"]) for r in stored]
+    assert {r["sweep"] for r in now} == {p.name for p in (metrics_reference.ROOT / "sweeps").glob("*.yaml")}
+    steps = round(metrics_reference.DURATION / 1e-3)
+    checked = 0
+    for a, b in zip(now, stored):
+        where = (a["sweep"], a["draw"])
+        assert a["status"] == b["status"], where
+        assert set(a) == set(b), where
+        if b["status"] != 0:
+            continue
+        for k, v in b.items():
+            if not isinstance(v, float) or (math.isnan(v) and math.isnan(a[k])):
+                continue
+            if k in COUNTS:
+                assert abs(a[k] - v) <= 1.01 / steps, (where, k)
+            else:
+                rel = 1e-4 if k in TOTAL_VARIATION else 1e-5
+                assert a[k] == pytest.approx(v, rel=rel, abs=1e-12), (where, k)
+            checked += 1
+    assert checked > 300
