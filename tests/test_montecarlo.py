@@ -50,16 +50,27 @@ def test_same_rows_across_chunk_sizes(dtype, rtol):
 
 
 def test_same_rows_on_one_and_two_devices():
-    """Tolerance: the two programs are compiled separately and may fuse differently; float32
-    rows agree to 1e-5 relative (observed: identical)."""
+    """Rows do not depend on the device count: the rows are dealt to the devices and back, and
+    each draw keeps its key. The one- and two-device programs are separate XLA compilations (only
+    the second runs XLA's SPMD pipeline) that fuse differently, so their arithmetic differs in the
+    last bit, and the chattering metrics (a command's total variation) amplify that ~100x on calm
+    draws (measured: 1.6e-14 in float64; 1.7e-5 in float32, which no 1e-5 tolerance can hold) and
+    up to ~1e6x on chattering ones (``test_same_rows_across_chunk_sizes``). So, as there: the
+    sampled perturbations are bit-identical for every kind, and status and every metric agree on
+    the calm kinds, in float64 to 1e-11."""
     assert len(jax.local_devices()) >= 2
     sim = short()
-    cell = setup.make_inputs(sim, "m3", perturbations_spec=ALL)
     draws = np.arange(12)
-    one = runner.run_draws(sim, cell, 3, draws, chunk=4, devices=jax.local_devices()[:1])
-    two = runner.run_draws(sim, cell, 3, draws, chunk=4, devices=jax.local_devices()[:2])
-    for k in one:
-        np.testing.assert_allclose(two[k], one[k], rtol=1e-5, atol=1e-7, err_msg=k)
+    for spec, compare in ((ALL, False), (CALM, True)):
+        cell = setup.make_inputs(sim, "m3", perturbations_spec=spec, dtype=F64)
+        one, two = (frame(runner.run_draws(sim, cell, 3, draws, chunk=4, devices=jax.local_devices()[:nd]))
+                    for nd in (1, 2))
+        for k in SAMPLED:
+            np.testing.assert_array_equal(two[k], one[k], err_msg=k)
+        if compare:
+            np.testing.assert_array_equal(two["status"], one["status"])
+            for k in one:
+                np.testing.assert_allclose(two[k], one[k], rtol=1e-11, atol=1e-13, err_msg=k)
 
 
 def test_seed_changes_random_draws_only():
