@@ -119,8 +119,9 @@ def machine() -> dict:
 
 
 def bench(batch: int, unc: str, target_s: float = 3.0, min_time: float = 3.0, repeats: int = 3,
-          duration: float | None = None) -> dict:
-    """One record: compile time and draw-steps/s of one chunk of ``batch`` draws."""
+          duration: float | None = None, barriers: bool = True) -> dict:
+    """One record: compile time and draw-steps/s of one chunk of ``batch`` draws (``barriers``
+    False: the same program without fusion barriers, ``CellInputs.barrier = None``)."""
     ndev_all = len(jax.local_devices())
     devices = runner.local_devices(1 if batch < ndev_all else None)
     if batch % len(devices):
@@ -129,6 +130,7 @@ def bench(batch: int, unc: str, target_s: float = 3.0, min_time: float = 3.0, re
         steps = int(np.clip(round(target_s * rate_prior(batch) / batch), 100, 2_000_000))
         duration = steps * DT
     sim, cell = make(batch, unc, duration)
+    cell = cell if barriers else cell._replace(barrier=None)
     # Fresh caches, so that compile_s is a real compilation: "none" and "all" are the same
     # program (the kinds are traced 0/1 flags), which jit would otherwise reuse.
     jax.clear_caches()
@@ -155,7 +157,7 @@ def bench(batch: int, unc: str, target_s: float = 3.0, min_time: float = 3.0, re
     return dict(impl="omnijax", batch=batch, uncertainties=unc, dtype="float32", n_steps=sim.n_steps,
                 duration_s=sim.duration, reps=len(walls), wall_s=wall, wall_best_s=min(walls),
                 first_call_s=first_s, draw_steps_per_s=n / wall, draw_steps_per_s_best=n / min(walls),
-                compile_s=compile_s, n_ok=int((status == 0).sum()), cpu_util=cpu_util,
+                compile_s=compile_s, n_ok=int((status == 0).sum()), cpu_util=cpu_util, barriers=barriers,
                 load_avg_1min=os.getloadavg()[0],
                 devices=[str(d) for d in devices], n_devices=len(devices), **machine(), note=NOTE)
 
@@ -324,6 +326,7 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=3, help="timed executions per record, at least")
     ap.add_argument("--duration", type=float, help="simulated seconds (overrides --target-s)")
     ap.add_argument("--no-cost", action="store_true", help="skip the cost analysis and the peak")
+    ap.add_argument("--no-barriers", action="store_true", help="time the step without fusion barriers (omnijax.fusion)")
     ap.add_argument("--cost-only", action="store_true", help="only the cost analysis and the peak")
     ap.add_argument("--cost-batch", type=int, default=64, help="batch of the lowered step for the cost analysis")
     ap.add_argument("--peak-n", type=int, default=2048, help="matmul size for the measured peak")
@@ -354,7 +357,7 @@ def main(argv=None):
     if not a.cost_only:
         for b in (int(s) for s in a.batches.split(",")):
             for u in uncs:
-                r = bench(b, u, a.target_s, a.min_time, a.repeats, a.duration)
+                r = bench(b, u, a.target_s, a.min_time, a.repeats, a.duration, barriers=not a.no_barriers)
                 recs.append(r)
                 print(f"batch {b:6d} {u:4s}: {r['draw_steps_per_s']:10.4g} draw-steps/s (median of {r['reps']}, "
                       f"best {r['draw_steps_per_s_best']:.4g}), compile {r['compile_s']:.2f} s, "

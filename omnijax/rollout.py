@@ -146,6 +146,7 @@ class Stages(NamedTuple):
     u_dot: tuple  # their rates (rotor accelerations, servo rates)
     sat: jnp.ndarray  # (nu,) clamped at any stage
     u_start: jnp.ndarray  # the value just after the step's start (a lag-free channel has jumped)
+    held: bool = False  # static: one value over the whole step (no lag, no rate limit), actuation computed once
 
 
 # The stages of one control step, in the order the rollout calls them: reference
@@ -188,7 +189,7 @@ def actuator_stage(a: actuators.ActuatorParams, s: actuators.ActuatorState, u_cm
     buf, target = actuators.delayed(a, s, u_cmd)
     if not dynamics:
         u, u_dot, sat = actuators.applied(a, target, jnp.zeros_like(target))
-        return actuators.ActuatorState(target, buf), Stages((u, u, u), (u_dot, u_dot, u_dot), sat, u)
+        return actuators.ActuatorState(target, buf), Stages((u, u, u), (u_dot, u_dot, u_dot), sat, u, held=True)
     seg = actuators.segment(a, s.y, target)
     (y0, yd0), (yh, ydh), (y1, yd1), y_start = actuators.stages(seg, dt)
     (u0, ud0, s0), (uh, udh, sh), (u1, ud1, s1) = (actuators.applied(a, y, yd)
@@ -204,7 +205,7 @@ def plant_stage(cfg: Configuration, p: Params, Gb, x, st: Stages, u_last, a_d, M
     actuators do at the three stage times does not depend on the body's state. On SO(3) the same
     physics on the quaternion state, renormalised after the step (``attitude``)."""
     x = A.exchange(attitude)(cfg, p, x, u_last, st.u_start)
-    if st.u[0] is st.u[1] is st.u[2] and st.u_dot[0] is st.u_dot[1] is st.u_dot[2]:  # held over the step
+    if st.held:
         act0 = act_h = act1 = plant.actuation(cfg, p, Gb, st.u[0], st.u_dot[0])
     else:
         act0, act_h, act1 = (plant.actuation(cfg, p, Gb, u, ud) for u, ud in zip(st.u, st.u_dot))

@@ -4,7 +4,8 @@ Chunks have a fixed shape (the last one padded with rows that stop before their 
 so one compilation serves a whole cell, and every cell that shares its static ``Sim``. A chunk's
 rows are dealt to the devices in turn, so each device gets its share of the real rows. Draw
 ``i`` always uses the key ``fold_in(PRNGKey(seed), i)``, so rows do not depend on chunk size or
-device count.
+device count, to round-off: each batch shape and device count is its own XLA program, and the
+chattering metrics amplify a last-bit difference (README, "The Monte Carlo engine").
 """
 from __future__ import annotations
 
