@@ -25,6 +25,16 @@ SAMPLED = ("m_plant", "bldc_gain_1", "servo_gain_3", "xi_const_x", "xi_rand_mean
 CALM = [k for k in ALL if k not in ("bldc_error", "servo_delay", "gyroscopic")]
 
 
+def assert_same_rows(rows, ref, compare: bool, rtol: float, atol: float):
+    """The sampled perturbations bit-identical; with ``compare``, status identical and every column to rtol/atol."""
+    for k in SAMPLED:
+        np.testing.assert_array_equal(rows[k], ref[k], err_msg=k)
+    if compare:
+        np.testing.assert_array_equal(rows["status"], ref["status"])
+        for k in ref:
+            np.testing.assert_allclose(rows[k], ref[k], rtol=rtol, atol=atol, err_msg=k)
+
+
 @pytest.mark.parametrize("dtype,rtol", [(jnp.float32, 1e-5), (F64, 1e-11)])
 def test_same_rows_across_chunk_sizes(dtype, rtol):
     """The sampled perturbations are bit-identical for every kind; the metrics agree to ``rtol``:
@@ -39,14 +49,8 @@ def test_same_rows_across_chunk_sizes(dtype, rtol):
     draws = np.arange(5, 17)  # chunk 7: a full chunk and a padded tail
     for spec, compare in ((ALL, False), (CALM, True)):
         cell = setup.make_inputs(sim, "m3", perturbations_spec=spec, dtype=dtype)
-        runs = [frame(runner.run_draws(sim, cell, 7, draws, chunk=c)) for c in (1, 7)]
-        for r in runs[1:]:
-            for k in SAMPLED:
-                np.testing.assert_array_equal(r[k], runs[0][k], err_msg=k)
-            if compare:
-                np.testing.assert_array_equal(r["status"], runs[0]["status"])
-                for k in runs[0]:
-                    np.testing.assert_allclose(r[k], runs[0][k], rtol=rtol, atol=rtol * 1e-2, err_msg=k)
+        one, seven = (frame(runner.run_draws(sim, cell, 7, draws, chunk=c)) for c in (1, 7))
+        assert_same_rows(seven, one, compare, rtol, rtol * 1e-2)
 
 
 def test_same_rows_on_one_and_two_devices():
@@ -65,12 +69,7 @@ def test_same_rows_on_one_and_two_devices():
         cell = setup.make_inputs(sim, "m3", perturbations_spec=spec, dtype=F64)
         one, two = (frame(runner.run_draws(sim, cell, 3, draws, chunk=4, devices=jax.local_devices()[:nd]))
                     for nd in (1, 2))
-        for k in SAMPLED:
-            np.testing.assert_array_equal(two[k], one[k], err_msg=k)
-        if compare:
-            np.testing.assert_array_equal(two["status"], one["status"])
-            for k in one:
-                np.testing.assert_allclose(two[k], one[k], rtol=1e-11, atol=1e-13, err_msg=k)
+        assert_same_rows(two, one, compare, 1e-11, 1e-13)
 
 
 def test_seed_changes_random_draws_only():
