@@ -4,16 +4,31 @@ arrays of different ranks fails the test instead.
 
 Each test module releases its compiled code when it ends (``omnijax.compiled.clear``): an
 XLA:CPU rollout holds ~1400 memory maps, and a process is capped at vm.max_map_count (65530),
-so the ~300 tests' executables held at once would abort the run inside LLVM."""
+so the ~300 tests' executables held at once would abort the run inside LLVM.
+
+Compiled programs are kept on disk for the run (jax's persistent compilation cache): a program
+that another module, another pytest-xdist worker, a subprocess (the CLI, a benchmark script) or a
+released cache compiled before is loaded instead of compiled again. The folder is a fresh
+temporary one, removed at the end, so every run starts cold, as CI does; set
+``JAX_COMPILATION_CACHE_DIR`` to keep one across runs."""
 import os
+import shutil
+import tempfile
 
 os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=2")
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:  # the main process (the workers inherit it)
+    _OWN_CACHE = os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="omnijax-test-jax-cache-")
 
 import jax  # noqa: E402
 import pytest  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_rank_promotion", "raise")
+
+
+def pytest_unconfigure(config):
+    if "_OWN_CACHE" in globals():
+        shutil.rmtree(_OWN_CACHE, ignore_errors=True)
 
 
 @pytest.fixture
@@ -39,3 +54,4 @@ def _release_compiled_code():
     from omnijax import compiled
 
     compiled.clear()
+
