@@ -16,7 +16,8 @@ import shutil
 import tempfile
 
 os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=2")
-if "JAX_COMPILATION_CACHE_DIR" not in os.environ:  # the main process (the workers inherit it)
+_OWN_CACHE = None  # the folder this process made (the workers inherit it through the environment)
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     _OWN_CACHE = os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="omnijax-test-jax-cache-")
 
 import jax  # noqa: E402
@@ -27,7 +28,7 @@ jax.config.update("jax_numpy_rank_promotion", "raise")
 
 
 def pytest_unconfigure(config):
-    if "_OWN_CACHE" in globals():
+    if _OWN_CACHE:
         shutil.rmtree(_OWN_CACHE, ignore_errors=True)
 
 
@@ -54,4 +55,3 @@ def _release_compiled_code():
     from omnijax import compiled
 
     compiled.clear()
-
