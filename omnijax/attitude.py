@@ -12,7 +12,7 @@ R_d = R_O(o_d)^T with omega_d = W(o_d) o_d' (``quaternion.desired``), smooth at 
 """
 import jax.numpy as jnp
 
-from . import frames, plant, quaternion
+from . import elementary, frames, plant, quaternion
 
 ATTITUDES = ("euler", "so3")
 
@@ -40,7 +40,7 @@ def errors(attitude: str, x, pose):
 def singular(attitude: str, min_cos_theta, x):
     """Whether the attitude kinematics are singular at x (never on SO(3))."""
     if attitude == "euler":
-        return jnp.abs(jnp.cos(x[4])) < min_cos_theta
+        return jnp.abs(elementary.cos(x[4])) < min_cos_theta
     return jnp.zeros((), bool)
 
 

@@ -5,6 +5,9 @@ Linux caps a process at ``vm.max_map_count`` (65530 by default). An unbounded ca
 ``lru_cache``, or ``jax.jit`` of a module-level function with a static argument) aborts the
 process after ~45 distinct Sims, inside LLVM, with no Python error. Evicting an entry drops the
 last reference to its jitted function, which unmaps its code (tests/test_foundation.py).
+
+``options(platform)``: the XLA options every rollout is compiled with (``jax.jit(...,
+compiler_options=...)``, so nothing else in the process is affected).
 """
 from __future__ import annotations
 
@@ -13,6 +16,11 @@ from collections import OrderedDict
 from collections.abc import Callable, Hashable
 
 SIZE = 6  # compiled functions kept per cache: ~8.4k memory maps of rollouts, an eighth of the default cap
+
+# XLA:CPU hands the step's small batched matvecs and 3-term sums to YNNPACK (``ynn_fusion``), one
+# library call each per step; its own loop emitters do them ~10 % faster for the whole step (no lag)
+# and ~13 % with every kind on (benchmarks/README.md, "YNNPACK fusions"). An empty list turns them off.
+CPU_OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": ""}
 
 _caches: list[OrderedDict] = []
 
@@ -35,6 +43,11 @@ def cached(build: Callable) -> Callable:
 
     get.cache_clear = store.clear
     return get
+
+
+def options(platform: str) -> dict:
+    """XLA compiler options of a rollout compiled for ``platform`` ('cpu', 'gpu', ...)."""
+    return dict(CPU_OPTIONS) if platform == "cpu" else {}
 
 
 def clear() -> None:

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import jax.numpy as jnp
 import numpy as np
 
-from . import frames, fusion
+from . import elementary, frames, fusion
 from .params import Params
 
 QUAD_ARMS = ((1.0, 0.0), (-1.0, 0.0), (0.0, -1.0), (0.0, 1.0))  # r_n = [l*ARM_DIR, e] of the paper's four
@@ -154,10 +154,10 @@ def forward(cfg: Configuration, u):
     w2 = omega ** 2
     if beta is None:
         return w2
-    sb, cb = jnp.sin(beta), jnp.cos(beta)
+    sb, cb = elementary.sincos(beta)
     if gamma is None:
         return jnp.concatenate([w2 * sb, w2 * cb])
-    sg, cg = jnp.sin(gamma), jnp.cos(gamma)
+    sg, cg = elementary.sincos(gamma)
     return jnp.concatenate([w2 * sb, w2 * cb * sg, w2 * cb * cg])
 
 
@@ -175,13 +175,13 @@ def _inverse(cfg: Configuration, v):
         return jnp.sqrt(jnp.maximum(v, 0.0))
     if cfg.nv == 2 * n:
         a, c = v[0:n], v[n:2 * n]
-        beta = jnp.arctan2(a, c)
+        beta = elementary.atan2(a, c)
         omega = jnp.sqrt(jnp.sqrt(a * a + c * c))
         return jnp.concatenate([omega, beta])
     a, b, c = v[0:n], v[n:2 * n], v[2 * n:3 * n]
     bc = b * b + c * c
-    gamma = jnp.arctan2(b, c)
-    beta = jnp.arctan2(a, jnp.sqrt(bc))
+    gamma = elementary.atan2(b, c)
+    beta = elementary.atan2(a, jnp.sqrt(bc))
     omega = jnp.sqrt(jnp.sqrt(a * a + bc))
     return jnp.concatenate([omega, beta, gamma])
 

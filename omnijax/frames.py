@@ -8,23 +8,23 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
-from . import fusion
+from . import elementary, fusion
 
 
 def Rx(a):
-    c, s = jnp.cos(a), jnp.sin(a)
+    s, c = elementary.sincos(a)
     o, z = jnp.ones_like(a), jnp.zeros_like(a)
     return jnp.array([[o, z, z], [z, c, s], [z, -s, c]])
 
 
 def Ry(a):
-    c, s = jnp.cos(a), jnp.sin(a)
+    s, c = elementary.sincos(a)
     o, z = jnp.ones_like(a), jnp.zeros_like(a)
     return jnp.array([[c, z, -s], [z, o, z], [s, z, c]])
 
 
 def Rz(a):
-    c, s = jnp.cos(a), jnp.sin(a)
+    s, c = elementary.sincos(a)
     o, z = jnp.ones_like(a), jnp.zeros_like(a)
     return jnp.array([[c, s, z], [-s, c, z], [z, z, o]])
 
@@ -43,8 +43,8 @@ class Trig(NamedTuple):
 
 
 def _trig(o):
-    ct = jnp.cos(o[1])
-    return Trig(jnp.cos(o[0]), jnp.sin(o[0]), ct, jnp.sin(o[1]), jnp.cos(o[2]), jnp.sin(o[2]), 1.0 / ct)
+    s, c = elementary.sincos(o)
+    return Trig(c[0], s[0], c[1], s[1], c[2], s[2], 1.0 / c[1])
 
 
 def trig(o) -> Trig:

@@ -7,7 +7,7 @@ the same physics on the unit quaternion (``*_so3``).
 """
 import jax.numpy as jnp
 
-from . import configs, frames, fusion, quaternion
+from . import configs, elementary, frames, fusion, quaternion
 from .params import Params
 
 
@@ -28,11 +28,11 @@ def _unit_axes(cfg, u, u_dot):
 def _servo_axes(cfg, u, u_dot):
     n = cfg.n_rotors
     b, bd = u[n:2 * n], u_dot[n:2 * n]
-    sb, cb = jnp.sin(b), jnp.cos(b)
+    sb, cb = elementary.sincos(b)
     if cfg.nv == 2 * n:
         return jnp.concatenate([sb, cb]), jnp.concatenate([cb * bd, -sb * bd])
     g, gd = u[2 * n:3 * n], u_dot[2 * n:3 * n]
-    sg, cg = jnp.sin(g), jnp.cos(g)
+    sg, cg = elementary.sincos(g)
     unit = jnp.concatenate([sb, cb * sg, cb * cg])
     rate = jnp.concatenate([cb * bd, -sb * sg * bd + cb * cg * gd, -sb * cg * bd - cb * sg * gd])
     return unit, rate

@@ -113,7 +113,8 @@ def _flight(sim):
 
     from . import rollout
 
-    return jax.jit(lambda inputs, kappa, key: rollout.rollout(sim, inputs, kappa, key))
+    return jax.jit(lambda inputs, kappa, key: rollout.rollout(sim, inputs, kappa, key),
+                   compiler_options=compiled.options(jax.default_backend()))
 
 
 def _scope(cell: dict):

@@ -14,6 +14,8 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
+from . import elementary
+
 DEG = math.pi / 180.0
 
 
@@ -28,7 +30,7 @@ class Trajectory(NamedTuple):
 def reference(traj: Trajectory, t):
     """(x_d, x_d', x_d'') at time t, each (6,)."""
     arg = traj.omega * t + traj.phase
-    s, c = jnp.sin(arg), jnp.cos(arg)
+    s, c = elementary.sincos(arg)
     xd = traj.offset + traj.rate * t + traj.amplitude * s
     xd_dot = traj.rate + traj.amplitude * traj.omega * c
     xd_ddot = -traj.amplitude * traj.omega**2 * s

@@ -34,10 +34,18 @@ def _with_barrier(pred, fn):
 
 
 def _plant_step_hlo(barrier: bool) -> str:
-    """The optimized HLO of one vmapped RK4 step of the Euler plant with a fixed wrench."""
-    p = setup.default_params(jnp.float32)
-    act = (jnp.zeros(6).at[2].set(15.0), jnp.zeros(3), jnp.zeros(3))
-    z3, z6 = jnp.zeros(3), jnp.zeros(6)
+    """The optimized HLO of one vmapped RK4 step of the Euler plant with a fixed wrench, in float64,
+    where ``omnijax.elementary`` is jnp's sine and cosine (float32's polynomials have no op to
+    count)."""
+    with precision.x64():
+        return _plant_step_hlo64(barrier)
+
+
+def _plant_step_hlo64(barrier: bool) -> str:
+    f = jnp.float64
+    p = setup.default_params(f)
+    act = (jnp.zeros(6, f).at[2].set(15.0), jnp.zeros(3, f), jnp.zeros(3, f))
+    z3, z6 = jnp.zeros(3, f), jnp.zeros(6, f)
 
     def step(x, pred):
         def f(xx, a):
@@ -47,19 +55,21 @@ def _plant_step_hlo(barrier: bool) -> str:
             return rk4_step_inputs(f, x, 1e-3, act, act, act)
         return _with_barrier(pred if barrier else None, rk4)
 
-    x = jnp.zeros((64, 12)).at[:, 3:6].set(0.1)
+    x = jnp.zeros((64, 12), f).at[:, 3:6].set(0.1)
     return jax.jit(jax.vmap(step, in_axes=(0, None))).lower(x, True).compile().as_text()
 
 
 def test_the_plant_step_computes_each_sine_once_per_stage():
-    """Without barriers XLA:CPU copies the sines into every fusion that reads them; with them, each
+    """Without barriers XLA:CPU copies the sines into fusions that read them; with them, each
     RK4 stage computes sin and cos of its three angles once (each appears in both branches of its
     conditional, hence twice in the text; cos theta also in the fusion of 1 / cos theta)."""
     kept, fused = _plant_step_hlo(True), _plant_step_hlo(False)
     assert _count(kept, "conditional") >= 4
     assert _count(kept, "sine") <= 2 * 3 * 4 and _count(kept, "cosine") <= 2 * 4 * 4
     runs = _count(kept, "sine") // 2  # sines evaluated per step with barriers (one branch runs)
-    assert _count(fused, "sine") >= 2 * runs, (_count(fused, "sine"), runs)  # 36 against 12 with jax 0.10
+    # XLA copies sines into their consumers: 16 against 12 in float64 with jax 0.10 (36 against 12
+    # in float32 with jnp's sine, before omnijax.elementary)
+    assert _count(fused, "sine") > runs, (_count(fused, "sine"), runs)
 
 
 def test_rows_are_the_same_with_and_without_barriers():
@@ -86,18 +96,24 @@ def test_metrics_agree_with_the_stored_reference_on_the_shipped_sweeps():
     """A sample of every shipped sweep's cells (``metrics_reference``), float32, against the rows
     the engine gave before the barriers: every draw's status identical; for the draws that fly the
     whole flight, every metric within 1e-5 relative, the limited-step fractions within one control
-    step, the command's total variation (chattering) within 1e-4. The old engine against itself,
-    with the same draws in other lane positions (another chunk), moved chatter by 3.7e-5 and a
-    fraction by one step; a diverging draw's failure time moved by 7 ms, so the metrics of failed
-    draws are chaotic in float32 and only their status is compared."""
+    step, the command's total variation (chattering) within 1e-4 -- or, where the stored float32
+    value itself is further than that from the same cell flown in float64 (``STORED64``), within
+    that distance: a change no larger than float32's own error on that metric. Attitude errors of
+    1e-5..1e-3 deg are round-off (float32 is 10-150 % off float64 there), and any change in the
+    order or the kind of float32 operations (``omnijax.elementary``) moves them by a few per cent.
+    The old engine against itself, with the same draws in other lane positions (another chunk),
+    moved chatter by 3.7e-5 and a fraction by one step; a diverging draw's failure time moved by
+    7 ms, so the metrics of failed draws are chaotic in float32 and only their status is compared."""
     stored = json.loads(metrics_reference.STORED.read_text())
+    stored64 = json.loads(metrics_reference.STORED64.read_text())
     now = metrics_reference.rows()
     ids = [(r["sweep"], r["cell_id"], r["draw"]) for r in now]
     assert ids == [(r["sweep"], r["cell_id"], r["draw"]) for r in stored]
+    assert ids == [(r["sweep"], r["cell_id"], r["draw"]) for r in stored64]
     assert {r["sweep"] for r in now} == {p.name for p in (metrics_reference.ROOT / "sweeps").glob("*.yaml")}
     steps = round(metrics_reference.DURATION / 1e-3)
-    checked = 0
-    for a, b in zip(now, stored):
+    checked = by_float64 = 0
+    for a, b, t in zip(now, stored, stored64):
         where = (a["sweep"], a["draw"])
         assert a["status"] == b["status"], where
         assert set(a) == set(b), where
@@ -110,6 +126,28 @@ def test_metrics_agree_with_the_stored_reference_on_the_shipped_sweeps():
                 assert abs(a[k] - v) <= 1.01 / steps, (where, k)
             else:
                 rel = 1e-4 if k in TOTAL_VARIATION else 1e-5
-                assert a[k] == pytest.approx(v, rel=rel, abs=1e-12), (where, k)
+                f32_error = abs(v - t[k]) if t["status"] == 0 else 0.0
+                if f32_error > rel * abs(v):
+                    by_float64 += abs(a[k] - v) > rel * abs(v)
+                    assert abs(a[k] - v) <= f32_error, (where, k, a[k], v, t[k])
+                else:
+                    assert a[k] == pytest.approx(v, rel=rel, abs=1e-12), (where, k)
             checked += 1
-    assert checked > 300
+    assert checked > 300 and by_float64 < checked // 4, (checked, by_float64)
+
+
+def test_rollout_options_keep_the_small_dots_out_of_ynnpack():
+    """``compiled.options('cpu')`` (the rollouts' jit options) makes XLA:CPU emit the step's small
+    batched matvecs and sums itself; by default it hands them to YNNPACK, one call each."""
+    from omnijax import compiled
+
+    def step(M, v, a):
+        return M @ v, (a * v[:3, None]).sum(0)
+
+    f = jnp.float32  # YNNPACK takes float32 only
+    args = (jnp.ones((1024, 6, 8), f), jnp.ones((1024, 8), f), jnp.ones((1024, 3, 3), f))  # 256: no YNNPACK
+    default = jax.jit(jax.vmap(step)).lower(*args).compile().as_text()
+    ours = jax.jit(jax.vmap(step), compiler_options=compiled.options("cpu")).lower(*args).compile().as_text()
+    assert "ynn_fusion" in default
+    assert "ynn_fusion" not in ours
+    assert compiled.options("gpu") == {}
