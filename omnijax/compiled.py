@@ -46,8 +46,29 @@ def cached(build: Callable) -> Callable:
 
 
 def options(platform: str) -> dict:
-    """XLA compiler options of a rollout compiled for ``platform`` ('cpu', 'gpu', ...)."""
-    return dict(CPU_OPTIONS) if platform == "cpu" else {}
+    """XLA compiler options of a rollout compiled for ``platform`` ('cpu', 'gpu', ...): none
+    where this jax or its XLA does not know them (checked once, on a one-op program)."""
+    return dict(CPU_OPTIONS) if platform == "cpu" and _known(tuple(CPU_OPTIONS.items())) else {}
+
+
+@functools.cache
+def _known(items: tuple) -> bool:
+    import jax
+    import numpy as np
+
+    try:
+        jax.jit(lambda x: x + 1, compiler_options=dict(items)).lower(np.float32(0)).compile()
+    except Exception:  # noqa: BLE001  (an older jax without compiler_options, or an unknown option)
+        return False
+    return True
+
+
+def jit(fn: Callable, platform: str) -> Callable:
+    """``jax.jit(fn)`` with ``options(platform)`` (only where there are any)."""
+    import jax
+
+    opts = options(platform)
+    return jax.jit(fn, compiler_options=opts) if opts else jax.jit(fn)
 
 
 def clear() -> None:

@@ -33,7 +33,7 @@ def _chunk_fn(sim: Sim, devices: tuple) -> Callable:
     mesh = Mesh(np.array(devices), ("d",))
     fn = jax.shard_map(per_device, mesh=mesh, in_specs=(P(), P("d"), P("d"), P(), P("d"), P("d")), out_specs=P("d"),
                        check_vma=False)
-    return jax.jit(fn, compiler_options=compiled.options(devices[0].platform))
+    return compiled.jit(fn, devices[0].platform)
 
 
 STOP = -1e30  # the early-stopping bound of a padding row: every lower bound exceeds it

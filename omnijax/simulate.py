@@ -113,8 +113,7 @@ def _flight(sim):
 
     from . import rollout
 
-    return jax.jit(lambda inputs, kappa, key: rollout.rollout(sim, inputs, kappa, key),
-                   compiler_options=compiled.options(jax.default_backend()))
+    return compiled.jit(lambda inputs, kappa, key: rollout.rollout(sim, inputs, kappa, key), jax.default_backend())
 
 
 def _scope(cell: dict):

@@ -151,3 +151,4 @@ def test_rollout_options_keep_the_small_dots_out_of_ynnpack():
     assert "ynn_fusion" in default
     assert "ynn_fusion" not in ours
     assert compiled.options("gpu") == {}
+    assert not compiled._known((("xla_no_such_option", ""),))  # an XLA without the option: none passed
