@@ -140,6 +140,7 @@ def bench(batch: int, unc: str, target_s: float = 3.0, min_time: float = 3.0, re
     t0 = time.perf_counter()
     compiled = fn.lower(*args).compile()
     compile_s = time.perf_counter() - t0
+    mem = compiled.memory_analysis()  # XLA's buffer plan: what one chunk of this batch needs on the device
     t0 = time.perf_counter()
     out = jax.block_until_ready(compiled(*args))  # warm-up
     first_s = time.perf_counter() - t0
@@ -158,8 +159,9 @@ def bench(batch: int, unc: str, target_s: float = 3.0, min_time: float = 3.0, re
                 duration_s=sim.duration, reps=len(walls), wall_s=wall, wall_best_s=min(walls),
                 first_call_s=first_s, draw_steps_per_s=n / wall, draw_steps_per_s_best=n / min(walls),
                 compile_s=compile_s, n_ok=int((status == 0).sum()), cpu_util=cpu_util, barriers=barriers,
-                load_avg_1min=os.getloadavg()[0],
-                devices=[str(d) for d in devices], n_devices=len(devices), **machine(), note=NOTE)
+                load_avg_1min=os.getloadavg()[0], temp_bytes=getattr(mem, "temp_size_in_bytes", None),
+                devices=[str(d) for d in devices], device_kind=devices[0].device_kind, n_devices=len(devices),
+                **machine(), note=NOTE)
 
 
 # ----------------------------------------------------------------------------- cost analysis

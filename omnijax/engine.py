@@ -73,7 +73,8 @@ def _run_chunk(cell: Cell, draws: np.ndarray, devices, chunk: int) -> pd.DataFra
     from . import bisect
 
     sim, inputs = build(cell)
-    batch = min(chunk, 1024)  # bounds memory when a whole cell is one part
+    cap = runner.batch_size(devices)  # draws per runner call on this backend
+    batch = chunk if cap is None else min(chunk, cap)
     seed, mode, specs = int(cell.seed), cell.mode, list(cell.perturbations)
     # Without random perturbations every draw is the same run: run one, repeat its row.
     same = perturbations.is_deterministic(specs)
@@ -86,7 +87,7 @@ def _run_chunk(cell: Cell, draws: np.ndarray, devices, chunk: int) -> pd.DataFra
         return {**res, "draw": draws}
 
     if mode == "simulate":
-        res = runner.run_draws(sim, inputs, seed, todo, kappa=float(cell.kappa), chunk=chunk, devices=devices)
+        res = runner.run_draws(sim, inputs, seed, todo, kappa=float(cell.kappa), chunk=batch, devices=devices)
         return rows(cell, repeat(res) if same else res)
     bisect.require_robust_gain(cell.controller)
     crit = bisect.PassCriterion.from_dict(cell.pass_criterion)

@@ -94,5 +94,16 @@ def W_dot_odot(o, od):
     )
 
 
+def mv(M, v):
+    """M v for a small M (r, c) and v (c,), as sums of columns times components: under vmap one
+    loop fusion that computes M's entries in place, where ``@`` is a batched dot reading M from memory."""
+    return sum(M[:, j] * v[j] for j in range(v.shape[0]))
+
+
+def mtv(M, v):
+    """M^T v, as ``mv`` (rows of M times components)."""
+    return sum(M[i] * v[i] for i in range(v.shape[0]))
+
+
 def cross(a, b):
     return jnp.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])

@@ -13,7 +13,7 @@ from .params import Params
 
 def body_rate(x):
     """omega_B = W(o) o_dot, (3,)."""
-    return frames.W(x[3:6]) @ x[9:12]
+    return frames.mv(frames.W(x[3:6]), x[9:12])
 
 
 def _unit_axes(cfg, u, u_dot):
@@ -47,7 +47,7 @@ def actuation(cfg, p: Params, Gb, u, u_dot):
     unit, unit_rate = _unit_axes(cfg, u, u_dot)
     om, om_d = u[cfg.omega], u_dot[cfg.omega]
     w2 = jnp.concatenate([om * om] * (cfg.nv // cfg.n_rotors))
-    wrench = _matvec(Gb, w2 * unit)
+    wrench = frames.mv(Gb, w2 * unit)
     axes, axes_dot = _select(cfg, unit), _select(cfg, unit_rate)
     s = jnp.asarray(cfg.spin, dtype=u.dtype)
     h = p.J_r * ((s * om)[:, None] * axes).sum(axis=0)
@@ -65,15 +65,13 @@ def _select(cfg, vec):
                       for comps in cfg.axis_map])
 
 
-def _matvec(M, v):
-    """M @ v for a small static shape, unrolled into elementwise products (one fusion under vmap)."""
-    return sum(M[:, j] * v[j] for j in range(v.shape[0]))
-
-
 def rotor_momentum(cfg, p: Params, u):
     """Angular momentum of the propellers in body axes, sum_n J_r s_n omega_n a_n (3,), with a_n
-    the rotor axis and s_n its spin sign."""
-    axes = configs.rotor_axes(cfg, u)  # (N, 3)
+    the rotor axis (``configs.rotor_axes``, here by static indexing: no batched dot) and s_n its
+    spin sign."""
+    unit = (jnp.ones(cfg.n_rotors, u.dtype) if cfg.n_servos == 0 else
+            fusion.kept(lambda u: _servo_axes(cfg, u, jnp.zeros_like(u))[0], u))
+    axes = _select(cfg, unit)  # (N, 3)
     spin = jnp.asarray(cfg.spin, dtype=u.dtype) * u[cfg.omega]
     return p.J_r * (spin[:, None] * axes).sum(axis=0)
 
@@ -93,11 +91,11 @@ def accelerations_from_wrench(p: Params, x, wrench_B, a_d=None):
     """x_ddot (6,) from the body wrench about the CoG, plus the disturbance a_d (6,)."""
     o, od = frames.trig(x[3:6]), x[9:12]
     R = frames.R_O(o)
-    p_dd = R.T @ (wrench_B[0:3] / p.m) + jnp.array([0.0, 0.0, -1.0], dtype=x.dtype) * p.g
-    w = frames.W(o) @ od
+    p_dd = frames.mtv(R, wrench_B[0:3] / p.m) + jnp.array([0.0, 0.0, -1.0], dtype=x.dtype) * p.g
+    w = frames.mv(frames.W(o), od)
     Jw = p.J * w
     alpha_B = (wrench_B[3:6] - frames.cross(w, Jw)) / p.J
-    o_dd = frames.W_inv(o) @ (alpha_B - frames.W_dot_odot(o, od))
+    o_dd = frames.mv(frames.W_inv(o), alpha_B - frames.W_dot_odot(o, od))
     acc = jnp.concatenate([p_dd, o_dd])
     return acc if a_d is None else acc + a_d
 
@@ -120,11 +118,11 @@ def state_derivative_actuated(p: Params, x, act, a_d, M_d):
     wrench, h, h_dot = act
     o, od = frames.trig(x[3:6]), x[9:12]
     R = frames.R_O(o)
-    p_dd = R.T @ (wrench[0:3] / p.m) + jnp.array([0.0, 0.0, -1.0], dtype=x.dtype) * p.g
-    w = frames.W(o) @ od
+    p_dd = frames.mtv(R, wrench[0:3] / p.m) + jnp.array([0.0, 0.0, -1.0], dtype=x.dtype) * p.g
+    w = frames.mv(frames.W(o), od)
     moment = wrench[3:6] + M_d - frames.cross(w, h) - h_dot
     alpha_B = (moment - frames.cross(w, p.J * w)) / p.J
-    o_dd = frames.W_inv(o) @ (alpha_B - frames.W_dot_odot(o, od))
+    o_dd = frames.mv(frames.W_inv(o), alpha_B - frames.W_dot_odot(o, od))
     return jnp.concatenate([x[6:12], p_dd + a_d[0:3], o_dd + a_d[3:6]])
 
 
@@ -156,7 +154,7 @@ def rotor_exchange(cfg, p: Params, x, u_before, u_after):
     changes by dh, so the body's changes by -dh (total angular momentum kept):
     omega_B <- omega_B - J^{-1} dh, i.e. o_dot <- o_dot - W^{-1} J^{-1} dh. Zero when u is continuous."""
     dh = _momentum_jump(cfg, p, u_before, u_after)
-    return x.at[9:12].add(-(frames.W_inv(x[3:6]) @ (dh / p.J)))
+    return x.at[9:12].add(-frames.mv(frames.W_inv(x[3:6]), dh / p.J))
 
 
 def affine_b(p: Params, x):
@@ -188,7 +186,7 @@ def inverse_dynamics(p: Params, x, acc):
     [m R_O (p_ddot + g e_z); J (W o_ddot + W_dot o_dot) + omega x J omega]. No 1/cos(theta)."""
     o, od = frames.trig(x[3:6]), x[9:12]
     Wm = frames.W(o)
-    w = Wm @ od
-    force = p.m * (frames.R_O(o) @ (acc[0:3] + jnp.array([0.0, 0.0, 1.0], dtype=x.dtype) * p.g))
-    moment = p.J * (Wm @ acc[3:6] + frames.W_dot_odot(o, od)) + frames.cross(w, p.J * w)
+    w = frames.mv(Wm, od)
+    force = p.m * frames.mv(frames.R_O(o), acc[0:3] + jnp.array([0.0, 0.0, 1.0], dtype=x.dtype) * p.g)
+    moment = p.J * (frames.mv(Wm, acc[3:6]) + frames.W_dot_odot(o, od)) + frames.cross(w, p.J * w)
     return jnp.concatenate([force, moment])

@@ -23,7 +23,8 @@ A bisection probe whose draws mostly stop early then costs about what its undeci
 
 The step runs inside ``fusion.barrier(cell.barrier)``: the values its fusions share (the Euler
 angles' trig per RK4 stage, each stage's derivative, the servo axes, the inverse map, the actuator
-stage values) are computed once (``fusion.kept``); ``barrier=None`` gives the same rows, slower.
+stage values, the reference pose that every draw shares) are computed once (``fusion.kept``);
+``barrier=None`` gives the same rows, slower.
 
 One draw's loop is built from named pieces: ``prepare`` (its ``Lane`` of constants and initial
 ``Carry``), ``run_block``, ``undecided`` and ``finish``.
@@ -287,7 +288,7 @@ def control_step(sim: Sim, cell: CellInputs, lane: Lane, c: Carry, k):
         return (x, act, acc, u_cmd, st.u[2], sat_any | jnp.any(st.sat)), st.u[2]
 
     t = k.astype(f) * dt_c
-    ref = trajectories.reference(cell.traj, t)
+    ref = fusion.kept(trajectories.reference, cell.traj, t)  # shared by the draws: once per step, not per lane
     alive = c.status == metrics.OK
     e_p, e_o = errors_stage(c.x, ref[0], sim.attitude)
     in_win = (k >= sim.eval_start) & alive

@@ -36,6 +36,20 @@ def _chunk_fn(sim: Sim, devices: tuple) -> Callable:
     return compiled.jit(fn, devices[0].platform)
 
 
+# Draws per runner call, per backend. CPU: the cost per draw-step flattens out from about 512 draws
+# per device and barely moves beyond (benchmarks/README.md, "Draws per call": measured), while a
+# larger call holds more memory and compacts later. Other backends (GPU) get the whole part in one
+# call: an accelerator's throughput keeps rising with the lanes far past a CPU's, and a part fits
+# its memory (the chunk program's buffers are a few kB per draw). Not yet measured on a GPU.
+BATCH = {"cpu": 1024}
+
+
+def batch_size(devices=None) -> int | None:
+    """Draws per runner call on these devices' backend (``BATCH``); None: no cap (the whole part)."""
+    devices = local_devices() if devices is None else tuple(devices)
+    return BATCH.get(devices[0].platform)
+
+
 STOP = -1e30  # the early-stopping bound of a padding row: every lower bound exceeds it
 
 

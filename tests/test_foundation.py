@@ -206,3 +206,34 @@ def test_compiled_cache_is_bounded_and_releases_code(monkeypatch):
     assert after_bounded - before <= 6, (before, after_bounded)
     assert after_kept - after_bounded >= 30, (after_bounded, after_kept)  # the check can see executables
     assert bounded(32.0) is bounded(32.0)  # memoised
+
+
+@pytest.mark.parametrize("shape", [(3, 3), (6, 8), (12, 6)])
+def test_unrolled_matvecs_equal_numpy(shape):
+    """frames.mv / mtv (the hot path's sums of products, instead of batched dots) against NumPy's
+    matrix products, float64, and under vmap."""
+    rng = np.random.default_rng(7)
+    eps = np.finfo(np.float64).eps
+
+    def close(got, A, x):  # the forward error bound of a sum of n products: n eps |A| |x|
+        assert np.all(np.abs(np.asarray(got) - A @ x) <= A.shape[1] * eps * (np.abs(A) @ np.abs(x)))
+
+    M, v, w = rng.normal(size=shape), rng.normal(size=shape[1]), rng.normal(size=shape[0])
+    close(frames.mv(jnp.asarray(M, F64), jnp.asarray(v, F64)), M, v)
+    close(frames.mtv(jnp.asarray(M, F64), jnp.asarray(w, F64)), M.T, w)
+    Ms, vs = rng.normal(size=(5, *shape)), rng.normal(size=(5, shape[1]))
+    got = np.asarray(jax.vmap(frames.mv)(jnp.asarray(Ms, F64), jnp.asarray(vs, F64)))
+    for b in range(5):
+        close(got[b], Ms[b], vs[b])
+
+
+def test_runner_batch_per_backend():
+    """The draws per runner call come from the backend's table; a backend without a measured
+    entry (a GPU) flies the whole part in one call."""
+    cpu = jax.local_devices()
+    assert runner.batch_size(cpu) == runner.BATCH["cpu"]
+
+    class Device:  # a device of a backend the table does not list
+        platform = "gpu"
+
+    assert runner.batch_size([Device()]) is None

@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import configs, defaults as D
+from .. import configs, defaults as D, frames
 from ..params import Params, default_params
 from . import allocation, bounded
 from .bounded import ALLOCATIONS as ALLOCATIONS, get_allocation as get_allocation
@@ -132,7 +132,7 @@ def step_limited(cfg, kind: str, model: ControlModel, cstate, x, ref, dt_c, satu
     (static): 'euler' (x (12,), ``wrench``) or 'so3' (x (13,), ``wrench_so3``)."""
     law = CONTROLLERS[kind].wrench if attitude == "euler" else CONTROLLERS[kind].wrench_so3
     cstate, wb = law(model, cstate, x, ref, dt_c, jnp.asarray(saturated))
-    v_star = model.Gb_pinv @ wb
+    v_star = frames.mv(model.Gb_pinv, wb)
     u_mn = configs.inverse(cfg, v_star)
     bm = model.bounded
     if alloc == "min_norm":

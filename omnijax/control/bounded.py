@@ -61,7 +61,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from .. import configs
+from .. import configs, frames
 from . import allocation
 
 ALLOCATIONS = ("min_norm", "bounded", "bounded_rate")
@@ -111,11 +111,6 @@ def make_model(Gb, Gb_pinv, scale, limits, du=None) -> BoundedModel:
     L = allocation._cholesky(Gw @ Gw.T + eps * jnp.eye(6, dtype=Gb.dtype), 6)
     gram_inv = allocation._cho_solve(L, jnp.eye(6, dtype=Gb.dtype), 6)  # once per draw
     return BoundedModel(Gs, Gw, S, eps, gram_inv, null, lo, hi, du)
-
-
-def _matvec(M, x):
-    """M @ x for a small static shape, as elementwise products (one fusion under vmap)."""
-    return sum(M[:, j] * x[j] for j in range(x.shape[0]))
 
 
 def _wedge(p, q, lo, hi):
@@ -244,7 +239,7 @@ def solve(cfg, bm: BoundedModel, v_star, lo, hi, iterations: int = ITERATIONS):
 
     def body(_, carry):
         x, q = carry
-        y = _matvec(bm.null, x) + v_star
+        y = frames.mv(bm.null, x) + v_star
         z = y + q
         x = project(cfg, z, lo, hi)
         return x, z - x
