@@ -36,11 +36,12 @@ def _chunk_fn(sim: Sim, devices: tuple) -> Callable:
     return compiled.jit(fn, devices[0].platform)
 
 
-# Draws per runner call, per backend. CPU: the cost per draw-step flattens out from about 512 draws
-# per device and barely moves beyond (benchmarks/README.md, "Draws per call": measured), while a
-# larger call holds more memory and compacts later. Other backends (GPU) get the whole part in one
-# call: an accelerator's throughput keeps rising with the lanes far past a CPU's, and a part fits
-# its memory (the chunk program's buffers are a few kB per draw). Not yet measured on a GPU.
+# Draws per runner call, per backend. CPU: a draw-step costs 3-7 % more at 4096 draws per device
+# than at 1024, and batch 1024 beats 4096 in core.py (benchmarks/README.md, "Draws per call":
+# measured); a larger call also holds more memory and compacts later. Other backends (GPU) get the whole part in
+# one call: an accelerator's throughput keeps rising with the lanes far past a CPU's, and a part
+# fits its memory (the chunk program's buffers grow by about 650 bytes per draw). Not yet
+# measured on a GPU.
 BATCH = {"cpu": 1024}
 
 
