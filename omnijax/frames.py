@@ -43,55 +43,72 @@ class Trig(NamedTuple):
 
 
 def _trig(o):
-    s, c = elementary.sincos(o)
-    return Trig(c[0], s[0], c[1], s[1], c[2], s[2], 1.0 / c[1])
+    (sf, cf), (st, ct), (sp, cp) = (elementary.sincos(o[i]) for i in range(3))
+    return Trig(cf, sf, ct, st, cp, sp, 1.0 / ct)
 
 
 def trig(o) -> Trig:
-    """``Trig`` of the Euler angles o (3,), kept (``fusion.kept``): computed once, however many
+    """``Trig`` of the Euler angles o ((3,) or three components), kept (``fusion.kept``): computed once, however many
     matrices read it. A ``Trig`` is returned as it is."""
     return o if isinstance(o, Trig) else fusion.kept(_trig, o)
 
 
-def R_O(o):
+# Each matrix below has two forms: ``*_rows`` gives its entries as a tuple of rows of scalars (one
+# value per draw: (B,) arrays under vmap, which ``dot``, ``dot_t`` and ``cross3`` combine without
+# building a (B, 3, 3) array), and the plain name stacks them into a (3, 3) array.
+
+def R_O_rows(o):
     """Inertial-to-body rotation, eq. (R0): Rx(phi) Ry(theta) Rz(psi), in closed form; o: the angles
     (3,) or their ``Trig``."""
     cf, sf, ct, st, cp, sp, _ = trig(o)
-    return jnp.array(
-        [
-            [ct * cp, ct * sp, -st],
-            [sf * st * cp - cf * sp, sf * st * sp + cf * cp, sf * ct],
-            [cf * st * cp + sf * sp, cf * st * sp - sf * cp, cf * ct],
-        ]
-    )
+    return ((ct * cp, ct * sp, -st),
+            (sf * st * cp - cf * sp, sf * st * sp + cf * cp, sf * ct),
+            (cf * st * cp + sf * sp, cf * st * sp - sf * cp, cf * ct))
 
 
-def W(o):
+def R_O(o):
+    """R_O (3, 3) (``R_O_rows``)."""
+    return jnp.array(R_O_rows(o))
+
+
+def W_rows(o):
     """Euler-rate to body-rate map, omega_B = W o_dot, columns [Rx e1 | Rx Ry e2 | R_O e3]."""
     cf, sf, ct, st = trig(o)[:4]
     z, one = jnp.zeros_like(cf), jnp.ones_like(cf)
-    return jnp.array([[one, z, -st], [z, cf, sf * ct], [z, -sf, cf * ct]])
+    return ((one, z, -st), (z, cf, sf * ct), (z, -sf, cf * ct))
 
 
-def W_inv(o):
+def W(o):
+    """W (3, 3) (``W_rows``)."""
+    return jnp.array(W_rows(o))
+
+
+def W_inv_rows(o):
     """Closed-form inverse of W (det W = cos theta)."""
     tr = trig(o)
     cf, sf, st, sec = tr.cf, tr.sf, tr.st, tr.sec_t
     z, one = jnp.zeros_like(cf), jnp.ones_like(cf)
-    return jnp.array([[one, sf * st * sec, cf * st * sec], [z, cf, -sf], [z, sf * sec, cf * sec]])
+    return ((one, sf * st * sec, cf * st * sec), (z, cf, -sf), (z, sf * sec, cf * sec))
+
+
+def W_inv(o):
+    """W^-1 (3, 3) (``W_inv_rows``)."""
+    return jnp.array(W_inv_rows(o))
+
+
+def W_dot_odot3(o, od):
+    """dW/dt o_dot: the velocity-product term of alpha_B = W o_ddot + W_dot o_dot (eq. alpha), as
+    three components."""
+    cf, sf, ct, st = trig(o)[:4]
+    fd, td, pd = od[0], od[1], od[2]
+    return (-ct * td * pd,
+            -sf * fd * td + (cf * ct * fd - sf * st * td) * pd,
+            -cf * fd * td + (-sf * ct * fd - cf * st * td) * pd)
 
 
 def W_dot_odot(o, od):
-    """dW/dt o_dot: the velocity-product term of alpha_B = W o_ddot + W_dot o_dot (eq. alpha)."""
-    cf, sf, ct, st = trig(o)[:4]
-    fd, td, pd = od[0], od[1], od[2]
-    return jnp.array(
-        [
-            -ct * td * pd,
-            -sf * fd * td + (cf * ct * fd - sf * st * td) * pd,
-            -cf * fd * td + (-sf * ct * fd - cf * st * td) * pd,
-        ]
-    )
+    """``W_dot_odot3`` as a (3,) array."""
+    return jnp.array(W_dot_odot3(o, od))
 
 
 def mv(M, v):
@@ -105,5 +122,20 @@ def mtv(M, v):
     return sum(M[i] * v[i] for i in range(v.shape[0]))
 
 
+def dot(M, v):
+    """M v for M a tuple of rows (``*_rows``) and v three components: a tuple of three."""
+    return tuple(sum(m * x for m, x in zip(row, v)) for row in M)
+
+
+def dot_t(M, v):
+    """M^T v, as ``dot``."""
+    return tuple(sum(M[i][j] * v[i] for i in range(len(v))) for j in range(len(M[0])))
+
+
+def cross3(a, b):
+    """a x b on three components each: a tuple of three."""
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
 def cross(a, b):
-    return jnp.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+    return jnp.array(cross3(a, b))

@@ -1,5 +1,6 @@
 """Fixed-step integration: classical RK4 for the rigid body, with inputs evaluated at the
-stage times, and compensated (Neumaier) summation for long accumulations."""
+stage times. A state may be an array or a tuple of components (any pytree of arrays)."""
+import jax
 
 
 def rk4_step(f, x, dt):
@@ -14,11 +15,12 @@ def rk4_step(f, x, dt):
 def rk4_step_inputs(f, x, dt, u0, u_half, u1):
     """One RK4 step of x' = f(x, u(t)) with u known at the stage times t0, t0 + dt/2, t0 + dt:
     fourth order when u(t) is smooth over the step."""
+    tm = jax.tree.map
     k1 = f(x, u0)
-    k2 = f(x + 0.5 * dt * k1, u_half)
-    k3 = f(x + 0.5 * dt * k2, u_half)
-    k4 = f(x + dt * k3, u1)
-    return x + (dt / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+    k2 = f(tm(lambda x, k: x + 0.5 * dt * k, x, k1), u_half)
+    k3 = f(tm(lambda x, k: x + 0.5 * dt * k, x, k2), u_half)
+    k4 = f(tm(lambda x, k: x + dt * k, x, k3), u1)
+    return tm(lambda x, k1, k2, k3, k4: x + (dt / 6.0) * (k1 + 2.0 * (k2 + k3) + k4), x, k1, k2, k3, k4)
 
 
 def simpson(f0, f_half, f1, dt):

@@ -40,40 +40,53 @@ def _servo_axes(cfg, u, u_dot):
 
 def actuation(cfg, p: Params, Gb, u, u_dot):
     """What the actuators do to the body at one instant, independent of the body's state:
-    (wrench G_b v(u) (6,), rotor momentum h (3,), its rate dh/dt (3,)), body axes.
+    (wrench G_b v(u), rotor momentum h, its rate dh/dt), body axes, as components (6, 3 and 3
+    scalars: (B,) arrays under vmap).
 
     h = sum_n J_r s_n omega_n a_n, dh/dt = sum_n J_r s_n (omega_n' a_n + omega_n a_n'), with a_n the
     rotor axis (``configs.rotor_axes``) and s_n its spin sign; one sin/cos per servo angle."""
     unit, unit_rate = _unit_axes(cfg, u, u_dot)
     om, om_d = u[cfg.omega], u_dot[cfg.omega]
     w2 = jnp.concatenate([om * om] * (cfg.nv // cfg.n_rotors))
-    wrench = frames.mv(Gb, w2 * unit)
+    v = w2 * unit
+    wrench = tuple(sum(Gb[i, j] * v[j] for j in range(cfg.nv)) for i in range(6))
     axes, axes_dot = _select(cfg, unit), _select(cfg, unit_rate)
-    s = jnp.asarray(cfg.spin, dtype=u.dtype)
-    h = p.J_r * ((s * om)[:, None] * axes).sum(axis=0)
-    h_dot = p.J_r * ((s * om_d)[:, None] * axes + (s * om)[:, None] * axes_dot).sum(axis=0)
+    s = cfg.spin
+    h = tuple(p.J_r * c for c in _rotor_sum([s[n] * om[n] for n in range(cfg.n_rotors)], axes))
+    h_dot = tuple(p.J_r * sum((s[n] * om_d[n]) * axes[n][k] + (s[n] * om[n]) * axes_dot[n][k]
+                              for n in range(cfg.n_rotors)) for k in range(3))
     return wrench, h, h_dot
 
 
 def _select(cfg, vec):
-    """(N, 3): the components of ``vec`` (nv,) that ``cfg.P`` places on each rotor axis, P[n] vec by
-    static indexing (no batched dot in the hot path); for fixed rotors, the constant axes times vec_n."""
+    """The rotor axes' components that ``cfg.P`` takes from ``vec`` (nv,), P[n] vec by static
+    indexing (no batched dot in the hot path): one tuple of three scalars per rotor; for fixed
+    rotors, the constant axes times vec_n."""
     if cfg.axis_map is None:
-        return jnp.asarray(cfg.fixed_axes, vec.dtype) * vec[:, None]
+        return tuple(tuple(float(a) * vec[n] for a in axis) for n, axis in enumerate(cfg.fixed_axes))
     z = jnp.zeros((), vec.dtype)
-    return jnp.stack([jnp.stack([jnp.sign(i) * vec[abs(i) - 1] if i else z for i in comps])
-                      for comps in cfg.axis_map])
+    return tuple(tuple((1.0 if i > 0 else -1.0) * vec[abs(i) - 1] if i else z for i in comps) for comps in cfg.axis_map)
+
+
+def _rotor_sum(weights, axes):
+    """sum_n weights_n a_n, three components."""
+    return tuple(sum(w * a[k] for w, a in zip(weights, axes)) for k in range(3))
+
+
+def _rotor_momentum3(cfg, p: Params, u):
+    """``rotor_momentum`` as three components."""
+    unit = (jnp.ones(cfg.n_rotors, u.dtype) if cfg.n_servos == 0 else
+            fusion.kept(lambda u: _servo_axes(cfg, u, jnp.zeros_like(u))[0], u))
+    om = u[cfg.omega]
+    return tuple(p.J_r * c for c in _rotor_sum([cfg.spin[n] * om[n] for n in range(cfg.n_rotors)],
+                                               _select(cfg, unit)))
 
 
 def rotor_momentum(cfg, p: Params, u):
     """Angular momentum of the propellers in body axes, sum_n J_r s_n omega_n a_n (3,), with a_n
     the rotor axis (``configs.rotor_axes``, here by static indexing: no batched dot) and s_n its
     spin sign."""
-    unit = (jnp.ones(cfg.n_rotors, u.dtype) if cfg.n_servos == 0 else
-            fusion.kept(lambda u: _servo_axes(cfg, u, jnp.zeros_like(u))[0], u))
-    axes = _select(cfg, unit)  # (N, 3)
-    spin = jnp.asarray(cfg.spin, dtype=u.dtype) * u[cfg.omega]
-    return p.J_r * (spin[:, None] * axes).sum(axis=0)
+    return jnp.stack(_rotor_momentum3(cfg, p, u))
 
 
 def gyroscopic_moment(cfg, p: Params, x, u, u_dot):
@@ -84,7 +97,7 @@ def gyroscopic_moment(cfg, p: Params, x, u, u_dot):
     the rotor accelerations and servo rates (from the actuator model). The rollout applies the
     same terms inside ``state_derivative_actuated``."""
     _, h, h_dot = actuation(cfg, p, configs.G_b(cfg, p), u, u_dot)
-    return -(frames.cross(body_rate(x), h) + h_dot)
+    return -(frames.cross(body_rate(x), h) + jnp.stack(h_dot))
 
 
 def accelerations_from_wrench(p: Params, x, wrench_B, a_d=None):
@@ -114,16 +127,30 @@ def accelerations(cfg, p: Params, x, u, a_d=None, u_dot=None, M_d=None):
 
 def state_derivative_actuated(p: Params, x, act, a_d, M_d):
     """x_dot given ``act`` = ``actuation(...)`` (wrench, h, dh/dt): the rigid body with the
-    propellers' full reaction -(omega_B x h + dh/dt) and the external torque M_d (eq. orient dyn)."""
+    propellers' full reaction -(omega_B x h + dh/dt) and the external torque M_d (eq. orient dyn)
+    (``body_accelerations``)."""
+    p_dd, o_dd = body_accelerations(p, x[3:6], x[9:12], act, a_d, M_d)
+    return jnp.concatenate([x[6:12], jnp.stack(p_dd + o_dd)])
+
+
+def body_accelerations(p: Params, o, od, act, a_d, M_d):
+    """(p_ddot, o_ddot), three components each, from the Euler angles o and rates od (three
+    components each, or (3,) arrays) and ``act`` = ``actuation(...)``: eqs. positioneq and orient
+    dyn, p'' = R_O^T f / m - g e_z + a_d,p and o'' = W^-1 (alpha_B - W_dot o_dot) + a_d,o with
+    J alpha_B = M + M_d - omega_B x h - dh/dt - omega_B x J omega_B. On components, so that under
+    vmap each is a contiguous (B,) array (``frames.dot``)."""
     wrench, h, h_dot = act
-    o, od = frames.trig(x[3:6]), x[9:12]
-    R = frames.R_O(o)
-    p_dd = frames.mtv(R, wrench[0:3] / p.m) + jnp.array([0.0, 0.0, -1.0], dtype=x.dtype) * p.g
-    w = frames.mv(frames.W(o), od)
-    moment = wrench[3:6] + M_d - frames.cross(w, h) - h_dot
-    alpha_B = (moment - frames.cross(w, p.J * w)) / p.J
-    o_dd = frames.mv(frames.W_inv(o), alpha_B - frames.W_dot_odot(o, od))
-    return jnp.concatenate([x[6:12], p_dd + a_d[0:3], o_dd + a_d[3:6]])
+    tr = frames.trig(o)
+    f_m = tuple(wrench[i] / p.m for i in range(3))
+    p_dd = frames.dot_t(frames.R_O_rows(tr), f_m)
+    p_dd = (p_dd[0] + a_d[0], p_dd[1] + a_d[1], p_dd[2] - p.g + a_d[2])
+    J = tuple(p.J[i] for i in range(3))
+    w = frames.dot(frames.W_rows(tr), od)
+    w_h, w_Jw = frames.cross3(w, h), frames.cross3(w, tuple(J[i] * w[i] for i in range(3)))
+    alpha_B = tuple((wrench[3 + i] + M_d[i] - w_h[i] - h_dot[i] - w_Jw[i]) / J[i] for i in range(3))
+    wd = frames.W_dot_odot3(tr, od)
+    o_dd = frames.dot(frames.W_inv_rows(tr), tuple(alpha_B[i] - wd[i] for i in range(3)))
+    return p_dd, tuple(o_dd[i] + a_d[3 + i] for i in range(3))
 
 
 def state_derivative_so3(p: Params, x, act, a_d, M_d):
@@ -131,7 +158,7 @@ def state_derivative_so3(p: Params, x, act, a_d, M_d):
     q' = q (x) [0, omega_B] / 2, omega_B' = J^{-1} (M + M_d - omega_B x (J omega_B + h) - dh/dt).
     The angular part of the disturbance a_d acts as a body angular acceleration (the Euler form
     adds it to the Euler accelerations; the kinds that set it are zero in maneuvers 1-4)."""
-    wrench, h, h_dot = act
+    wrench, h, h_dot = (jnp.stack(a) for a in act)
     q, w = x[3:7], x[10:13]
     p_dd = quaternion.R_O(q).T @ (wrench[0:3] / p.m) + jnp.array([0.0, 0.0, -1.0], dtype=x.dtype) * p.g
     moment = wrench[3:6] + M_d - frames.cross(w, h) - h_dot
@@ -152,9 +179,16 @@ def _momentum_jump(cfg, p: Params, u_before, u_after):
 def rotor_exchange(cfg, p: Params, x, u_before, u_after):
     """The state after an instantaneous jump of the actuators (no lag): the rotors' momentum
     changes by dh, so the body's changes by -dh (total angular momentum kept):
-    omega_B <- omega_B - J^{-1} dh, i.e. o_dot <- o_dot - W^{-1} J^{-1} dh. Zero when u is continuous."""
-    dh = _momentum_jump(cfg, p, u_before, u_after)
-    return x.at[9:12].add(-frames.mv(frames.W_inv(x[3:6]), dh / p.J))
+    omega_B <- omega_B - J^{-1} dh, i.e. o_dot <- o_dot - W^{-1} J^{-1} dh (``exchange_rates``)."""
+    return x.at[9:12].set(jnp.stack(exchange_rates(cfg, p, x[3:6], x[9:12], u_before, u_after)))
+
+
+def exchange_rates(cfg, p: Params, o, od, u_before, u_after):
+    """o_dot - W(o)^{-1} J^{-1} dh after a jump from u_before to u_after (``rotor_exchange``), three
+    components; unchanged when u is continuous."""
+    hb, ha = _rotor_momentum3(cfg, p, u_before), _rotor_momentum3(cfg, p, u_after)
+    d = frames.dot(frames.W_inv_rows(o), tuple((ha[k] - hb[k]) / p.J[k] for k in range(3)))
+    return tuple(od[k] - d[k] for k in range(3))
 
 
 def affine_b(p: Params, x):

@@ -60,16 +60,18 @@ def _plant_step_hlo64(barrier: bool) -> str:
 
 
 def test_the_plant_step_computes_each_sine_once_per_stage():
-    """Without barriers XLA:CPU copies the sines into fusions that read them; with them, each
-    RK4 stage computes sin and cos of its three angles once (each appears in both branches of its
-    conditional, hence twice in the text; cos theta also in the fusion of 1 / cos theta)."""
+    """With barriers, each RK4 stage computes sin and cos of its three angles once (each appears
+    in both branches of its conditional, hence twice in the text; cos theta also in the fusion of
+    1 / cos theta). Without them, the plant on components (frames.R_O_rows, plant.body_accelerations)
+    still evaluates each sine once per stage: XLA has no (B, 3, 3) matrix fusion to copy them into
+    (the array form copied them: 16 against 12 in float64, 36 against 12 in float32)."""
     kept, fused = _plant_step_hlo(True), _plant_step_hlo(False)
     assert _count(kept, "conditional") >= 4
     assert _count(kept, "sine") <= 2 * 3 * 4 and _count(kept, "cosine") <= 2 * 4 * 4
     runs = _count(kept, "sine") // 2  # sines evaluated per step with barriers (one branch runs)
-    # XLA copies sines into their consumers: 16 against 12 in float64 with jax 0.10 (36 against 12
-    # in float32 with jnp's sine, before omnijax.elementary)
-    assert _count(fused, "sine") > runs, (_count(fused, "sine"), runs)
+    assert runs == 3 * 4, runs
+    assert _count(fused, "sine") == runs and _count(fused, "cosine") == 3 * 4, (
+        _count(fused, "sine"), _count(fused, "cosine"))
 
 
 def test_rows_are_the_same_with_and_without_barriers():
