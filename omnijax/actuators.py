@@ -85,6 +85,13 @@ def output(g: Segment, s):
     return y, y_dot
 
 
+def start_value(g: Segment):
+    """y(0+) of ``output(g, 0)`` without its exponential: at s = 0 the decay e^{-(s - t1)/tau} is
+    exactly 1 (t1 >= 0), so off the ramp y = y0 + sg (gap - d1) with a lag, y0 + sg gap without."""
+    off_ramp = jnp.where(g.lagged, g.gap - g.d1, g.gap)
+    return g.y0 + g.sg * jnp.where(g.t1 > 0, 0.0, off_ramp)
+
+
 def integral(g: Segment, T):
     """The integral of y(s) over [0, T], in closed form (ramp, then exponential approach)."""
     a = jnp.minimum(g.t1, T)
@@ -108,7 +115,7 @@ def _stages(g: Segment, dt):
     1 ms) the body feels the lag's true average instead of a transient the stages miss. A channel
     without lag or rate limit jumps at s = 0 (``yp`` = y(0+), the last value returned): the rollout
     applies that jump's momentum exchange itself, so the rates integrate from y(0+)."""
-    (yp, ydp), (yh, ydh), (y1, yd1) = (output(g, s) for s in (0.0 * dt, 0.5 * dt, dt))
+    yp, (yh, ydh), (y1, yd1) = start_value(g), output(g, 0.5 * dt), output(g, dt)
     y0 = 6.0 * integral(g, dt) / dt - 4.0 * yh - y1
     yd0 = 6.0 * (y1 - yp) / dt - 4.0 * ydh - yd1  # from y(0+): a lag-free jump is not a rate
     return (y0, yd0), (yh, ydh), (y1, yd1), yp

@@ -40,8 +40,10 @@ def test_atan2_float32_within_three_ulp():
 @pytest.mark.parametrize("y", [0.0, -0.0, 1.0, -1.0])
 @pytest.mark.parametrize("x", [0.0, -0.0, 1.0, -1.0])
 def test_atan2_signed_zeros_and_axes_as_numpy(y, x):
+    """Signed zeros, the axes and the diagonals: the float64 result rounded to float32 (correctly
+    rounded here; numpy 2.4's float32 arctan2 gives pi/4 one ulp low)."""
     got = float(elementary.atan2(jnp.float32(y), jnp.float32(x)))
-    want = float(np.arctan2(np.float32(y), np.float32(x)))
+    want = float(np.float32(np.arctan2(np.float64(y), np.float64(x))))
     assert got == want and np.signbit(got) == np.signbit(want)
 
 

@@ -135,6 +135,21 @@ def test_lag_closed_form_matches_a_fine_integration(tau, rate):
     np.testing.assert_allclose(actuators.output(seg, s)[1], num, rtol=1e-5, atol=1e-6)
 
 
+def test_start_value_is_the_solution_at_the_step_start():
+    """``actuators.start_value`` (no exponential) equals ``output(g, 0)`` bit for bit, float32, on
+    channels with and without lag, rate limit, ramp, and with targets above, below and at y0."""
+    f = jnp.float32
+    tau = jnp.array([0.0, 0.02, 0.02, 0.0, 1e-4, 0.05, 0.02, 0.0], f)
+    rate = jnp.array([jnp.inf, jnp.inf, 5.0, 5.0, 3.0, 1e3, 40.0, jnp.inf], f)
+    n = tau.shape[0]
+    a = actuators.ActuatorParams(tau, jnp.zeros(n, jnp.int32), rate, *(jnp.full(n, v, f) for v in (1.0, 0.0, -10.0, 10.0)))
+    y0 = jnp.array([0.2, -1.0, 0.3, 2.0, 0.0, 7.0, 0.5, 1.0], f)
+    c = jnp.array([0.9, 3.0, -0.4, 1.5, 0.0, 6.0, 0.5 + 1e-6, 1.0], f)
+    seg = actuators.segment(a, y0, c)
+    assert bool(jnp.any(seg.t1 > 0)) and bool(jnp.any(seg.t1 == 0))  # both branches
+    np.testing.assert_array_equal(actuators.start_value(seg), actuators.output(seg, jnp.zeros((), f))[0])
+
+
 def _tilt_m3(dt, pert, duration=5.0, quantity="rms_att_deg", kappa=1.0):
     sim = setup.make_sim("tilt", "smc", duration=duration, dt=dt, control_dt=1e-3, eval_start=0.0)
     cell = setup.make_inputs(sim, "m3", perturbations_spec=pert, dtype=F64)
