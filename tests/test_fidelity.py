@@ -142,7 +142,8 @@ def test_start_value_is_the_solution_at_the_step_start():
     tau = jnp.array([0.0, 0.02, 0.02, 0.0, 1e-4, 0.05, 0.02, 0.0], f)
     rate = jnp.array([jnp.inf, jnp.inf, 5.0, 5.0, 3.0, 1e3, 40.0, jnp.inf], f)
     n = tau.shape[0]
-    a = actuators.ActuatorParams(tau, jnp.zeros(n, jnp.int32), rate, *(jnp.full(n, v, f) for v in (1.0, 0.0, -10.0, 10.0)))
+    rest = (jnp.full(n, v, f) for v in (1.0, 0.0, -10.0, 10.0))  # gain, offset, lo, hi
+    a = actuators.ActuatorParams(tau, jnp.zeros(n, jnp.int32), rate, *rest)
     y0 = jnp.array([0.2, -1.0, 0.3, 2.0, 0.0, 7.0, 0.5, 1.0], f)
     c = jnp.array([0.9, 3.0, -0.4, 1.5, 0.0, 6.0, 0.5 + 1e-6, 1.0], f)
     seg = actuators.segment(a, y0, c)
