@@ -5,22 +5,20 @@ import jax
 
 def rk4_step(f, x, dt):
     """One classical Runge-Kutta step of x' = f(x), error O(dt^5) per step."""
-    k1 = f(x)
-    k2 = f(x + 0.5 * dt * k1)
-    k3 = f(x + 0.5 * dt * k2)
-    k4 = f(x + dt * k3)
-    return x + (dt / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+    return rk4_step_inputs(lambda y, _: f(y), x, dt, None, None, None)
 
 
 def rk4_step_inputs(f, x, dt, u0, u_half, u1):
     """One RK4 step of x' = f(x, u(t)) with u known at the stage times t0, t0 + dt/2, t0 + dt:
     fourth order when u(t) is smooth over the step."""
-    tm = jax.tree.map
+    def along(k, h):  # x + h k, leaf by leaf
+        return jax.tree.map(lambda a, b: a + h * b, x, k)
+
     k1 = f(x, u0)
-    k2 = f(tm(lambda x, k: x + 0.5 * dt * k, x, k1), u_half)
-    k3 = f(tm(lambda x, k: x + 0.5 * dt * k, x, k2), u_half)
-    k4 = f(tm(lambda x, k: x + dt * k, x, k3), u1)
-    return tm(lambda x, k1, k2, k3, k4: x + (dt / 6.0) * (k1 + 2.0 * (k2 + k3) + k4), x, k1, k2, k3, k4)
+    k2 = f(along(k1, 0.5 * dt), u_half)
+    k3 = f(along(k2, 0.5 * dt), u_half)
+    k4 = f(along(k3, dt), u1)
+    return jax.tree.map(lambda x, k1, k2, k3, k4: x + (dt / 6.0) * (k1 + 2.0 * (k2 + k3) + k4), x, k1, k2, k3, k4)
 
 
 def simpson(f0, f_half, f1, dt):

@@ -101,16 +101,12 @@ def gyroscopic_moment(cfg, p: Params, x, u, u_dot):
 
 
 def accelerations_from_wrench(p: Params, x, wrench_B, a_d=None):
-    """x_ddot (6,) from the body wrench about the CoG, plus the disturbance a_d (6,)."""
-    o, od = frames.trig(x[3:6]), x[9:12]
-    R = frames.R_O(o)
-    p_dd = frames.mtv(R, wrench_B[0:3] / p.m) + jnp.array([0.0, 0.0, -1.0], dtype=x.dtype) * p.g
-    w = frames.mv(frames.W(o), od)
-    Jw = p.J * w
-    alpha_B = (wrench_B[3:6] - frames.cross(w, Jw)) / p.J
-    o_dd = frames.mv(frames.W_inv(o), alpha_B - frames.W_dot_odot(o, od))
-    acc = jnp.concatenate([p_dd, o_dd])
-    return acc if a_d is None else acc + a_d
+    """x_ddot (6,) from the body wrench about the CoG, plus the disturbance a_d (6,):
+    ``body_accelerations`` without rotor momentum or external torque."""
+    z3 = (jnp.zeros((), x.dtype),) * 3
+    a_d = jnp.zeros(6, x.dtype) if a_d is None else a_d
+    p_dd, o_dd = body_accelerations(p, x[3:6], x[9:12], (wrench_B, z3, z3), a_d, z3)
+    return jnp.stack(p_dd + o_dd)
 
 
 def accelerations(cfg, p: Params, x, u, a_d=None, u_dot=None, M_d=None):
@@ -168,12 +164,14 @@ def state_derivative_so3(p: Params, x, act, a_d, M_d):
 
 def rotor_exchange_so3(cfg, p: Params, x, u_before, u_after):
     """``rotor_exchange`` on the quaternion state: omega_B <- omega_B - J^{-1} dh."""
-    return x.at[10:13].add(-(_momentum_jump(cfg, p, u_before, u_after) / p.J))
+    return x.at[10:13].add(-(jnp.stack(_momentum_jump(cfg, p, u_before, u_after)) / p.J))
 
 
 def _momentum_jump(cfg, p: Params, u_before, u_after):
-    """dh (3,): the change of the rotors' momentum when the actuators jump from u_before to u_after."""
-    return rotor_momentum(cfg, p, u_after) - rotor_momentum(cfg, p, u_before)
+    """dh, three components: the change of the rotors' momentum when the actuators jump from
+    u_before to u_after."""
+    hb, ha = _rotor_momentum3(cfg, p, u_before), _rotor_momentum3(cfg, p, u_after)
+    return tuple(ha[k] - hb[k] for k in range(3))
 
 
 def rotor_exchange(cfg, p: Params, x, u_before, u_after):
@@ -186,8 +184,8 @@ def rotor_exchange(cfg, p: Params, x, u_before, u_after):
 def exchange_rates(cfg, p: Params, o, od, u_before, u_after):
     """o_dot - W(o)^{-1} J^{-1} dh after a jump from u_before to u_after (``rotor_exchange``), three
     components; unchanged when u is continuous."""
-    hb, ha = _rotor_momentum3(cfg, p, u_before), _rotor_momentum3(cfg, p, u_after)
-    d = frames.dot(frames.W_inv_rows(o), tuple((ha[k] - hb[k]) / p.J[k] for k in range(3)))
+    dh = _momentum_jump(cfg, p, u_before, u_after)
+    d = frames.dot(frames.W_inv_rows(o), tuple(dh[k] / p.J[k] for k in range(3)))
     return tuple(od[k] - d[k] for k in range(3))
 
 

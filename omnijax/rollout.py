@@ -205,24 +205,24 @@ def plant_stage(cfg: Configuration, p: Params, Gb, x, st: Stages, u_last, a_d, M
     full gyroscopic reaction and the disturbances of ``plant.state_derivative_actuated``; what the
     actuators do at the three stage times does not depend on the body's state. On SO(3) the same
     physics on the quaternion state, renormalised after the step (``attitude``)."""
-    if attitude == "euler":  # on the state's twelve components: (B,) arrays under vmap, no strided columns
-        x = tuple(x[i] for i in range(12))
-        x = x[:9] + plant.exchange_rates(cfg, p, x[3:6], x[9:12], u_last, st.u_start)
-    else:
-        x = A.exchange(attitude)(cfg, p, x, u_last, st.u_start)
     if st.held:
         act0 = act_h = act1 = plant.actuation(cfg, p, Gb, st.u[0], st.u_dot[0])
     else:
         act0, act_h, act1 = (plant.actuation(cfg, p, Gb, u, ud) for u, ud in zip(st.u, st.u_dot))
-    if attitude == "euler":
-        def f(xx, act):
-            p_dd, o_dd = fusion.kept(plant.body_accelerations, p, xx[3:6], xx[9:12], act, a_d, M_d)
-            return xx[6:12] + p_dd + o_dd
+    if attitude != "euler":
+        x = A.exchange(attitude)(cfg, p, x, u_last, st.u_start)
+        f = A.derivative(attitude)
+        return A.project(attitude, rk4_step_inputs(lambda xx, act: fusion.kept(f, p, xx, act, a_d, M_d), x, dt,
+                                                   act0, act_h, act1))
+    # On the state's twelve components: (B,) arrays under vmap, no strided columns.
+    x = tuple(x[i] for i in range(12))
+    x = x[:9] + plant.exchange_rates(cfg, p, x[3:6], x[9:12], u_last, st.u_start)
 
-        return jnp.stack(rk4_step_inputs(f, x, dt, act0, act_h, act1))
-    f = A.derivative(attitude)
-    return A.project(attitude, rk4_step_inputs(lambda xx, act: fusion.kept(f, p, xx, act, a_d, M_d), x, dt,
-                                               act0, act_h, act1))
+    def f(xx, act):
+        p_dd, o_dd = fusion.kept(plant.body_accelerations, p, xx[3:6], xx[9:12], act, a_d, M_d)
+        return xx[6:12] + p_dd + o_dd
+
+    return jnp.stack(rk4_step_inputs(f, x, dt, act0, act_h, act1))
 
 
 def plant_metrics_stage(cfg: Configuration, acc: metrics.Acc, st: Stages, dt) -> metrics.Acc:
