@@ -34,16 +34,18 @@ def one(config: str, batch: int, ablate: str) -> dict:
     from omnijax import actuators, control, perturbations, plant, rollout, setup
 
     if ablate == "actuators":
-        def stages(g, dt):
-            c = g.y0 + g.sg * g.gap
-            z = jnp.zeros_like(c)
-            return (c, z), (c, z), (c, z), c
+        def stages(segments, dt):
+            def held(g):
+                c = g.y0 + g.sg * g.gap
+                z = jnp.zeros_like(c)
+                return (c, z), (c, z), (c, z), c
+            return tuple(held(g) for g in segments)
         actuators.stages = stages
     elif ablate == "controller":
         rollout.control_stage = lambda sim, model, c, ref, dt_c: (
             c.cstate, c.u_prev, control.bounded.Activity(jnp.bool_(False), jnp.bool_(False)))
     elif ablate == "exchange":
-        plant.rotor_exchange = lambda cfg, p, x, u_before, u_after: x
+        plant.jump_rates = lambda p, o, od, dh: tuple(od)
     elif ablate == "metrics":
         rollout.plant_metrics_stage = lambda cfg, acc, st, dt: acc
         rollout.control_metrics_stage = lambda acc, *args: acc

@@ -28,13 +28,21 @@ class ActuatorParams(NamedTuple):
 
 
 class ActuatorState(NamedTuple):
-    y: jnp.ndarray  # (nu,) lag output
+    y: tuple  # nu lag outputs, one scalar per channel (``channels``)
     buf: jnp.ndarray  # (max_delay + 1, nu) most recent command first
+
+
+def channels(v) -> tuple:
+    """A (nu,) vector as nu scalars, or ``ActuatorParams`` as one per channel: under vmap each is
+    a contiguous (B,) array, so the per-channel solution reads no strided columns."""
+    if isinstance(v, ActuatorParams):
+        return tuple(ActuatorParams(*fields) for fields in zip(*(channels(f) for f in v)))
+    return tuple(v[i] for i in range(v.shape[-1]))
 
 
 def init(u0, max_delay: int) -> ActuatorState:
     """Actuators at rest at u0, the delay line filled with u0."""
-    return ActuatorState(u0, jnp.broadcast_to(u0, (max_delay + 1,) + u0.shape))
+    return ActuatorState(channels(u0), jnp.broadcast_to(u0, (max_delay + 1,) + u0.shape))
 
 
 def delayed(a: ActuatorParams, s: ActuatorState, u_cmd):
@@ -102,9 +110,10 @@ def integral(g: Segment, T):
     return ramp + tail
 
 
-def stages(g: Segment, dt):
-    """(y, y') at the RK4 stage times (``_stages``), kept (``fusion.kept``): computed once."""
-    return fusion.kept(lambda g: _stages(g, dt), g)
+def stages(segments, dt):
+    """Per channel, (y, y') at the RK4 stage times (``_stages``) of its ``Segment``; the channels'
+    together kept (``fusion.kept``): computed once."""
+    return fusion.kept(lambda gs: tuple(_stages(g, dt) for g in gs), tuple(segments))
 
 
 def _stages(g: Segment, dt):

@@ -50,8 +50,8 @@ def derivative(attitude: str):
 
 
 def exchange(attitude: str):
-    """The momentum exchange of an actuator jump, (cfg, p, x, u_before, u_after) -> x."""
-    return plant.rotor_exchange if attitude == "euler" else plant.rotor_exchange_so3
+    """The body's share of a jump dh of the rotors' momentum, (p, x, dh) -> x."""
+    return plant.momentum_exchange if attitude == "euler" else plant.momentum_exchange_so3
 
 
 def project(attitude: str, x):

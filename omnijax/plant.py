@@ -17,44 +17,53 @@ def body_rate(x):
 
 
 def _unit_axes(cfg, u, u_dot):
-    """(``configs.forward`` with omega = 1, its time derivative for servo rates u_dot): one sin/cos
-    per servo angle; ones and zeros for fixed rotors."""
+    """(``configs.forward`` with omega = 1, its time derivative for servo rates u_dot), nv scalars
+    each: one sin/cos per servo angle; ones and zeros for fixed rotors. ``u`` and ``u_dot`` are
+    (nv,) arrays or sequences of nv scalars (the rollout's channels, ``actuators.channels``)."""
     n = cfg.n_rotors
     if cfg.n_servos == 0:
-        return jnp.ones(n, u.dtype), jnp.zeros(n, u.dtype)
-    return fusion.kept(lambda u, u_dot: _servo_axes(cfg, u, u_dot), u, u_dot)
+        return jnp.ones(n, jnp.result_type(u[0])), jnp.zeros(n, jnp.result_type(u[0]))
+    return fusion.kept(lambda u, u_dot: _servo_axes(cfg, u, u_dot), tuple(u[i] for i in range(cfg.nv)),
+                       None if u_dot is None else tuple(u_dot[i] for i in range(cfg.nv)))
 
 
 def _servo_axes(cfg, u, u_dot):
+    """(unit, rate) of ``_unit_axes``, as lists; rate None when u_dot is None."""
     n = cfg.n_rotors
-    b, bd = u[n:2 * n], u_dot[n:2 * n]
-    sb, cb = elementary.sincos(b)
+    sb, cb = zip(*(elementary.sincos(u[n + k]) for k in range(n)))
+    bd = None if u_dot is None else [u_dot[n + k] for k in range(n)]
     if cfg.nv == 2 * n:
-        return jnp.concatenate([sb, cb]), jnp.concatenate([cb * bd, -sb * bd])
-    g, gd = u[2 * n:3 * n], u_dot[2 * n:3 * n]
-    sg, cg = elementary.sincos(g)
-    unit = jnp.concatenate([sb, cb * sg, cb * cg])
-    rate = jnp.concatenate([cb * bd, -sb * sg * bd + cb * cg * gd, -sb * cg * bd - cb * sg * gd])
+        unit = [*sb, *cb]
+        return unit, None if bd is None else [*(c * d for c, d in zip(cb, bd)), *(-s * d for s, d in zip(sb, bd))]
+    sg, cg = zip(*(elementary.sincos(u[2 * n + k]) for k in range(n)))
+    unit = [*sb, *(c * s for c, s in zip(cb, sg)), *(c * g for c, g in zip(cb, cg))]
+    if bd is None:
+        return unit, None
+    gd = [u_dot[2 * n + k] for k in range(n)]
+    rate = [*(cb[k] * bd[k] for k in range(n)), *(-sb[k] * sg[k] * bd[k] + cb[k] * cg[k] * gd[k] for k in range(n)),
+            *(-sb[k] * cg[k] * bd[k] - cb[k] * sg[k] * gd[k] for k in range(n))]
     return unit, rate
 
 
 def actuation(cfg, p: Params, Gb, u, u_dot):
     """What the actuators do to the body at one instant, independent of the body's state:
     (wrench G_b v(u), rotor momentum h, its rate dh/dt), body axes, as components (6, 3 and 3
-    scalars: (B,) arrays under vmap).
+    scalars: (B,) arrays under vmap). ``u``, ``u_dot``: (nv,) arrays or nv scalars each; ``Gb``:
+    (6, nv), indexed Gb[i][j] (an array or nested tuples).
 
     h = sum_n J_r s_n omega_n a_n, dh/dt = sum_n J_r s_n (omega_n' a_n + omega_n a_n'), with a_n the
     rotor axis (``configs.rotor_axes``) and s_n its spin sign; one sin/cos per servo angle."""
     unit, unit_rate = _unit_axes(cfg, u, u_dot)
-    om, om_d = u[cfg.omega], u_dot[cfg.omega]
-    w2 = jnp.concatenate([om * om] * (cfg.nv // cfg.n_rotors))
-    v = w2 * unit
-    wrench = tuple(sum(Gb[i, j] * v[j] for j in range(cfg.nv)) for i in range(6))
+    n = cfg.n_rotors
+    om, om_d = [u[k] for k in range(n)], [u_dot[k] for k in range(n)]
+    w2 = [o * o for o in om] * (cfg.nv // n)
+    v = [w2[j] * unit[j] for j in range(cfg.nv)]
+    wrench = tuple(sum(Gb[i][j] * v[j] for j in range(cfg.nv)) for i in range(6))
     axes, axes_dot = _select(cfg, unit), _select(cfg, unit_rate)
     s = cfg.spin
-    h = tuple(p.J_r * c for c in _rotor_sum([s[n] * om[n] for n in range(cfg.n_rotors)], axes))
-    h_dot = tuple(p.J_r * sum((s[n] * om_d[n]) * axes[n][k] + (s[n] * om[n]) * axes_dot[n][k]
-                              for n in range(cfg.n_rotors)) for k in range(3))
+    h = tuple(p.J_r * c for c in _rotor_sum([s[k] * om[k] for k in range(n)], axes))
+    h_dot = tuple(p.J_r * sum((s[k] * om_d[k]) * axes[k][c] + (s[k] * om[k]) * axes_dot[k][c] for k in range(n))
+                  for c in range(3))
     return wrench, h, h_dot
 
 
@@ -64,7 +73,7 @@ def _select(cfg, vec):
     rotors, the constant axes times vec_n."""
     if cfg.axis_map is None:
         return tuple(tuple(float(a) * vec[n] for a in axis) for n, axis in enumerate(cfg.fixed_axes))
-    z = jnp.zeros((), vec.dtype)
+    z = jnp.zeros((), jnp.result_type(vec[0]))
     return tuple(tuple((1.0 if i > 0 else -1.0) * vec[abs(i) - 1] if i else z for i in comps) for comps in cfg.axis_map)
 
 
@@ -73,20 +82,19 @@ def _rotor_sum(weights, axes):
     return tuple(sum(w * a[k] for w, a in zip(weights, axes)) for k in range(3))
 
 
-def _rotor_momentum3(cfg, p: Params, u):
-    """``rotor_momentum`` as three components."""
-    unit = (jnp.ones(cfg.n_rotors, u.dtype) if cfg.n_servos == 0 else
-            fusion.kept(lambda u: _servo_axes(cfg, u, jnp.zeros_like(u))[0], u))
-    om = u[cfg.omega]
-    return tuple(p.J_r * c for c in _rotor_sum([cfg.spin[n] * om[n] for n in range(cfg.n_rotors)],
-                                               _select(cfg, unit)))
+def rotor_momentum3(cfg, p: Params, u):
+    """``rotor_momentum`` as three components (u: (nv,) or nv scalars)."""
+    n = cfg.n_rotors
+    unit = (jnp.ones(n, jnp.result_type(u[0])) if cfg.n_servos == 0 else
+            fusion.kept(lambda u: _servo_axes(cfg, u, None)[0], tuple(u[i] for i in range(cfg.nv))))
+    return tuple(p.J_r * c for c in _rotor_sum([cfg.spin[k] * u[k] for k in range(n)], _select(cfg, unit)))
 
 
 def rotor_momentum(cfg, p: Params, u):
     """Angular momentum of the propellers in body axes, sum_n J_r s_n omega_n a_n (3,), with a_n
     the rotor axis (``configs.rotor_axes``, here by static indexing: no batched dot) and s_n its
     spin sign."""
-    return jnp.stack(_rotor_momentum3(cfg, p, u))
+    return jnp.stack(rotor_momentum3(cfg, p, u))
 
 
 def gyroscopic_moment(cfg, p: Params, x, u, u_dot):
@@ -130,11 +138,12 @@ def state_derivative_actuated(p: Params, x, act, a_d, M_d):
 
 
 def body_accelerations(p: Params, o, od, act, a_d, M_d):
-    """(p_ddot, o_ddot), three components each, from the Euler angles o and rates od (three
-    components each, or (3,) arrays) and ``act`` = ``actuation(...)``: eqs. positioneq and orient
-    dyn, p'' = R_O^T f / m - g e_z + a_d,p and o'' = W^-1 (alpha_B - W_dot o_dot) + a_d,o with
-    J alpha_B = M + M_d - omega_B x h - dh/dt - omega_B x J omega_B. On components, so that under
-    vmap each is a contiguous (B,) array (``frames.dot``)."""
+    """(p_ddot, o_ddot), three components each, from the Euler angles o (three components, a (3,)
+    array or their ``frames.Trig``), the rates od (three components or (3,)) and ``act`` =
+    ``actuation(...)``: eqs. positioneq and orient dyn, p'' = R_O^T f / m - g e_z + a_d,p and
+    o'' = W^-1 (alpha_B - W_dot o_dot) + a_d,o with J alpha_B = M + M_d - omega_B x h - dh/dt -
+    omega_B x J omega_B. On components, so that under vmap each is a contiguous (B,) array
+    (``frames.dot``)."""
     wrench, h, h_dot = act
     tr = frames.trig(o)
     f_m = tuple(wrench[i] / p.m for i in range(3))
@@ -162,29 +171,39 @@ def state_derivative_so3(p: Params, x, act, a_d, M_d):
     return jnp.concatenate([x[7:10], quaternion.rate(q, w), p_dd + a_d[0:3], alpha_B + a_d[3:6]])
 
 
+def momentum_exchange_so3(p: Params, x, dh):
+    """``momentum_exchange`` on the quaternion state: omega_B <- omega_B - J^{-1} dh."""
+    return x.at[10:13].add(-(jnp.stack(dh) / p.J))
+
+
 def rotor_exchange_so3(cfg, p: Params, x, u_before, u_after):
-    """``rotor_exchange`` on the quaternion state: omega_B <- omega_B - J^{-1} dh."""
-    return x.at[10:13].add(-(jnp.stack(_momentum_jump(cfg, p, u_before, u_after)) / p.J))
+    """``rotor_exchange`` on the quaternion state."""
+    return momentum_exchange_so3(p, x, _momentum_jump(cfg, p, u_before, u_after))
 
 
 def _momentum_jump(cfg, p: Params, u_before, u_after):
     """dh, three components: the change of the rotors' momentum when the actuators jump from
     u_before to u_after."""
-    hb, ha = _rotor_momentum3(cfg, p, u_before), _rotor_momentum3(cfg, p, u_after)
+    hb, ha = rotor_momentum3(cfg, p, u_before), rotor_momentum3(cfg, p, u_after)
     return tuple(ha[k] - hb[k] for k in range(3))
 
 
 def rotor_exchange(cfg, p: Params, x, u_before, u_after):
     """The state after an instantaneous jump of the actuators (no lag): the rotors' momentum
-    changes by dh, so the body's changes by -dh (total angular momentum kept):
-    omega_B <- omega_B - J^{-1} dh, i.e. o_dot <- o_dot - W^{-1} J^{-1} dh (``exchange_rates``)."""
-    return x.at[9:12].set(jnp.stack(exchange_rates(cfg, p, x[3:6], x[9:12], u_before, u_after)))
+    changes by dh, so the body's changes by -dh (total angular momentum kept)
+    (``momentum_exchange``)."""
+    return momentum_exchange(p, x, _momentum_jump(cfg, p, u_before, u_after))
 
 
-def exchange_rates(cfg, p: Params, o, od, u_before, u_after):
-    """o_dot - W(o)^{-1} J^{-1} dh after a jump from u_before to u_after (``rotor_exchange``), three
-    components; unchanged when u is continuous."""
-    dh = _momentum_jump(cfg, p, u_before, u_after)
+def momentum_exchange(p: Params, x, dh):
+    """The state after the rotors' momentum jumps by dh (three components): omega_B <- omega_B -
+    J^{-1} dh, i.e. o_dot <- o_dot - W^{-1} J^{-1} dh (``jump_rates``)."""
+    return x.at[9:12].set(jnp.stack(jump_rates(p, x[3:6], x[9:12], dh)))
+
+
+def jump_rates(p: Params, o, od, dh):
+    """o_dot - W(o)^{-1} J^{-1} dh (``momentum_exchange``), three components; unchanged when dh = 0.
+    ``o``: the Euler angles or their ``frames.Trig``."""
     d = frames.dot(frames.W_inv_rows(o), tuple(dh[k] / p.J[k] for k in range(3)))
     return tuple(od[k] - d[k] for k in range(3))
 

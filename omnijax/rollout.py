@@ -42,6 +42,7 @@ from . import (
     configs,
     control,
     defaults as D,
+    frames,
     fusion,
     metrics,
     perturbations,
@@ -133,7 +134,7 @@ class Carry(NamedTuple):
     cstate: jnp.ndarray
     act: actuators.ActuatorState
     u_prev: jnp.ndarray  # last command (chattering)
-    u_last: jnp.ndarray  # actuator output at the end of the last plant step
+    h_last: tuple  # rotor momentum at the end of the last plant step (three components, body axes)
     saturated: jnp.ndarray  # bool: an actuator was clamped during the last control period
     acc: metrics.Acc
     status: jnp.ndarray  # int32
@@ -143,10 +144,10 @@ class Carry(NamedTuple):
 class Stages(NamedTuple):
     """The actuator output over one plant step, at the RK4 stage times 0, dt/2, dt."""
 
-    u: tuple  # (u_0, u_h, u_1) values (u_0: the Simpson-exact value, ``actuators.stages``)
+    u: tuple  # (u_0, u_h, u_1), each a tuple over the channels (u_0: Simpson-exact, ``actuators.stages``)
     u_dot: tuple  # their rates (rotor accelerations, servo rates)
-    sat: jnp.ndarray  # (nu,) clamped at any stage
-    u_start: jnp.ndarray  # the value just after the step's start (a lag-free channel has jumped)
+    sat: tuple  # clamped at any stage, per channel
+    u_start: tuple  # the value just after the step's start (a lag-free channel has jumped)
     held: bool = False  # static: one value over the whole step (no lag, no rate limit), actuation computed once
 
 
@@ -181,58 +182,72 @@ def control_metrics_stage(acc: metrics.Acc, k, t, dt_c, in_win, alive, e_p, e_o,
     return metrics.accumulate(acc, step)
 
 
-def actuator_stage(a: actuators.ActuatorParams, s: actuators.ActuatorState, u_cmd, dt, dynamics=True):
+def actuator_stage(a: actuators.ActuatorParams, a_ch: tuple, s: actuators.ActuatorState, u_cmd, dt, dynamics=True):
     """Delay line, then the lag's exact solution at the RK4 stage times, error and clamp:
-    (new actuator state, Stages). ``dynamics`` False (static: the cell has no lag and no rate
-    limit, ``perturbations.actuator_dynamics``): the lag is the identity, so the delayed command
-    itself is held over the step with zero rate; the full solution gives the same values to
-    round-off, at about a third of the step's cost."""
+    (new actuator state, Stages). ``a_ch`` is ``a`` per channel (``actuators.channels``): every
+    value from the delayed target on is one scalar per channel. ``dynamics`` False (static: the
+    cell has no lag and no rate limit, ``perturbations.actuator_dynamics``): the lag is the
+    identity, so the delayed command itself is held over the step with zero rate; the full
+    solution gives the same values to round-off, at about a third of the step's cost."""
     buf, target = actuators.delayed(a, s, u_cmd)
+    target = actuators.channels(target)
+
+    def applied(ys, y_dots):  # (u, u', saturated), each one tuple over the channels
+        return tuple(zip(*(actuators.applied(ai, y, yd) for ai, y, yd in zip(a_ch, ys, y_dots))))
+
     if not dynamics:
-        u, u_dot, sat = actuators.applied(a, target, jnp.zeros_like(target))
+        u, u_dot, sat = applied(target, tuple(jnp.zeros_like(c) for c in target))
         return actuators.ActuatorState(target, buf), Stages((u, u, u), (u_dot, u_dot, u_dot), sat, u, held=True)
-    seg = actuators.segment(a, s.y, target)
-    (y0, yd0), (yh, ydh), (y1, yd1), y_start = actuators.stages(seg, dt)
-    (u0, ud0, s0), (uh, udh, sh), (u1, ud1, s1) = (actuators.applied(a, y, yd)
-                                                   for y, yd in ((y0, yd0), (yh, ydh), (y1, yd1)))
-    u_start = actuators.applied(a, y_start, yd0)[0]
-    return actuators.ActuatorState(y1, buf), Stages((u0, uh, u1), (ud0, udh, ud1), s0 | sh | s1, u_start)
+    per = actuators.stages((actuators.segment(ai, y, c) for ai, y, c in zip(a_ch, s.y, target)), dt)
+    (u0, ud0, s0), (uh, udh, sh), (u1, ud1, s1) = (applied(*zip(*(ch[k] for ch in per))) for k in range(3))
+    u_start = applied(tuple(ch[3] for ch in per), tuple(ch[0][1] for ch in per))[0]
+    sat = tuple(a | b | c for a, b, c in zip(s0, sh, s1))
+    return actuators.ActuatorState(tuple(ch[2][0] for ch in per), buf), Stages((u0, uh, u1), (ud0, udh, ud1), sat,
+                                                                             u_start)
 
 
-def plant_stage(cfg: Configuration, p: Params, Gb, x, st: Stages, u_last, a_d, M_d, dt, attitude=D.ATTITUDE):
-    """One RK4 step of the true plant (eqs. positioneq, orient dyn, dyn disturb): the momentum
-    exchange of an actuator jump (``plant.rotor_exchange``), then the body with the wrench, the
-    full gyroscopic reaction and the disturbances of ``plant.state_derivative_actuated``; what the
-    actuators do at the three stage times does not depend on the body's state. On SO(3) the same
-    physics on the quaternion state, renormalised after the step (``attitude``)."""
+def plant_stage(cfg: Configuration, p: Params, Gb, x, st: Stages, h_last, a_d, M_d, dt, attitude=D.ATTITUDE):
+    """One RK4 step of the true plant (eqs. positioneq, orient dyn, dyn disturb): (x after the
+    step, rotor momentum h at its end). First the momentum exchange of an actuator jump
+    (``plant.momentum_exchange``: h_last, the momentum at the end of the last step, to h at the
+    step's start), then the body with the wrench, the full gyroscopic reaction and the
+    disturbances of ``plant.state_derivative_actuated``; what the actuators do at the three stage
+    times does not depend on the body's state. On SO(3) the same physics on the quaternion state,
+    renormalised after the step (``attitude``)."""
     if st.held:
         act0 = act_h = act1 = plant.actuation(cfg, p, Gb, st.u[0], st.u_dot[0])
+        h_start = act0[1]  # u_start is u_0
     else:
         act0, act_h, act1 = (plant.actuation(cfg, p, Gb, u, ud) for u, ud in zip(st.u, st.u_dot))
+        h_start = plant.rotor_momentum3(cfg, p, st.u_start)
+    dh = tuple(a - b for a, b in zip(h_start, h_last))
     if attitude != "euler":
-        x = A.exchange(attitude)(cfg, p, x, u_last, st.u_start)
+        x = A.exchange(attitude)(p, x, dh)
         f = A.derivative(attitude)
         return A.project(attitude, rk4_step_inputs(lambda xx, act: fusion.kept(f, p, xx, act, a_d, M_d), x, dt,
-                                                   act0, act_h, act1))
+                                                   act0, act_h, act1)), act1[1]
     # On the state's twelve components: (B,) arrays under vmap, no strided columns.
+    # The exchange leaves the angles alone: their trig serves it and the first stage.
     x = tuple(x[i] for i in range(12))
-    x = x[:9] + plant.exchange_rates(cfg, p, x[3:6], x[9:12], u_last, st.u_start)
+    tr = frames.trig(x[3:6])
+    x = x[:9] + plant.jump_rates(p, tr, x[9:12], dh)
 
-    def f(xx, act):
-        p_dd, o_dd = fusion.kept(plant.body_accelerations, p, xx[3:6], xx[9:12], act, a_d, M_d)
+    def f(xx, act, o=None):  # o: the angles xx[3:6] or their Trig
+        p_dd, o_dd = fusion.kept(plant.body_accelerations, p, xx[3:6] if o is None else o, xx[9:12], act, a_d, M_d)
         return xx[6:12] + p_dd + o_dd
 
-    return jnp.stack(rk4_step_inputs(f, x, dt, act0, act_h, act1))
+    return jnp.stack(rk4_step_inputs(f, x, dt, act0, act_h, act1, k1=f(x, act0, tr))), act1[1]
 
 
 def plant_metrics_stage(cfg: Configuration, acc: metrics.Acc, st: Stages, dt) -> metrics.Acc:
     """One plant step's contributions: the power integral (Simpson on the stage values, eq. PCF)
     and the saturation counts."""
     f = acc.n_plant.dtype
-    power = (metrics.pcf_integrand(u[cfg.omega]) for u in st.u)
+    power = (metrics.pcf_integrand(jnp.stack(u[cfg.omega])) for u in st.u)
     acc = metrics.add(acc, power=simpson(*power, dt))
-    return acc._replace(sat_omega=acc.sat_omega + jnp.any(st.sat[cfg.omega]).astype(f),
-                        sat_angle=acc.sat_angle + jnp.any(st.sat[cfg.servos]).astype(f), n_plant=acc.n_plant + 1)
+    sat = jnp.stack(st.sat)
+    return acc._replace(sat_omega=acc.sat_omega + jnp.any(sat[cfg.omega]).astype(f),
+                        sat_angle=acc.sat_angle + jnp.any(sat[cfg.servos]).astype(f), n_plant=acc.n_plant + 1)
 
 
 def failure_stage(crit: Criteria, x_before, x, pose, u_cmd, alive, status_before, attitude=D.ATTITUDE):
@@ -252,7 +267,8 @@ class Lane(NamedTuple):
 
     draw: perturbations.Draw
     model: control.ControlModel  # the controller's nominal model, with the kappa-scaled gains
-    Gb_true: jnp.ndarray  # (6, nv) the true plant's G_b
+    Gb_true: tuple  # the true plant's G_b (6, nv) as nested tuples of scalars (row, column)
+    act: tuple  # draw.act per channel (``actuators.channels``)
     limit: jnp.ndarray  # (len(metrics.DECIDABLE),) the draw stops once a lower bound exceeds this (inf: never)
 
 
@@ -277,11 +293,14 @@ def prepare(sim: Sim, cell: CellInputs, kappa, key, quantiles=None, bounds=None)
     _, u0 = control.step(cfg, sim.controller, model, ctrl.init(model), x0, ref0, dt_c, jnp.bool_(False), alloc0,
                          attitude=sim.attitude)
     act0 = actuators.init(u0, sim.max_delay)
-    u_last0 = actuators.applied(draw.act, u0, jnp.zeros_like(u0))[0]
-    carry = Carry(x0, ctrl.init(model), act0, u0, u_last0, jnp.bool_(False), metrics.acc_init(nu, f),
+    h_last0 = plant.rotor_momentum3(cfg, draw.plant, actuators.applied(draw.act, u0, jnp.zeros_like(u0))[0])
+    carry = Carry(x0, ctrl.init(model), act0, u0, h_last0, jnp.bool_(False), metrics.acc_init(nu, f),
                   jnp.int32(metrics.OK), jnp.asarray(jnp.inf, f))
     bounds = jnp.full(len(metrics.DECIDABLE), jnp.inf, f) if bounds is None else jnp.asarray(bounds, f)
-    return Lane(draw, model, configs.G_b(cfg, draw.plant), bounds + DECIDE_MARGIN * jnp.abs(bounds)), carry, sampled
+    Gb = configs.G_b(cfg, draw.plant)
+    Gb = tuple(tuple(Gb[i, j] for j in range(nu)) for i in range(6))
+    lane = Lane(draw, model, Gb, actuators.channels(draw.act), bounds + DECIDE_MARGIN * jnp.abs(bounds))
+    return lane, carry, sampled
 
 
 def control_step(sim: Sim, cell: CellInputs, lane: Lane, c: Carry, k):
@@ -290,12 +309,13 @@ def control_step(sim: Sim, cell: CellInputs, lane: Lane, c: Carry, k):
     dt, dt_c = jnp.asarray(sim.dt, f), jnp.asarray(sim.dt_c, f)
 
     def plant_step(state, j):
-        x, act, acc, u_cmd, u_last, sat_any = state
-        act, st = actuator_stage(draw.act, act, u_cmd, dt, sim.actuator_dynamics)
-        x = plant_stage(cfg, draw.plant, lane.Gb_true, x, st, u_last, disturbance(sim, draw, j), draw.M_d, dt,
-                        sim.attitude)
+        x, act, acc, u_cmd, h_last, sat_any = state
+        act, st = actuator_stage(draw.act, lane.act, act, u_cmd, dt, sim.actuator_dynamics)
+        x, h_last = plant_stage(cfg, draw.plant, lane.Gb_true, x, st, h_last, disturbance(sim, draw, j), draw.M_d,
+                                dt, sim.attitude)
         acc = plant_metrics_stage(cfg, acc, st, dt)
-        return (x, act, acc, u_cmd, st.u[2], sat_any | jnp.any(st.sat)), st.u[2]
+        return (x, act, acc, u_cmd, h_last, sat_any | jnp.any(jnp.stack(st.sat))), (
+            jnp.stack(st.u[2]) if sim.record else None)
 
     t = k.astype(f) * dt_c
     ref = fusion.kept(trajectories.reference, cell.traj, t)  # shared by the draws: once per step, not per lane
@@ -306,12 +326,12 @@ def control_step(sim: Sim, cell: CellInputs, lane: Lane, c: Carry, k):
     cstate, u_cmd, lim = control_stage(sim, lane.model, c, ref, dt_c)
     step = metrics.Step(t, c.x, ref[0], u_cmd, alive.astype(f), in_win.astype(f), dt_c)
     acc = control_metrics_stage(c.acc, k, t, dt_c, in_win, alive, e_p, e_o, out_band, u_cmd, c.u_prev, lim, step)
-    (x, act, acc, _, u_last, sat), u_app = jax.lax.scan(
-        plant_step, (c.x, c.act, acc, u_cmd, c.u_last, jnp.bool_(False)), k * sim.n_sub + jnp.arange(sim.n_sub))
+    (x, act, acc, _, h_last, sat), u_app = jax.lax.scan(
+        plant_step, (c.x, c.act, acc, u_cmd, c.h_last, jnp.bool_(False)), k * sim.n_sub + jnp.arange(sim.n_sub))
     # A failed draw keeps its last good state and metrics.
     status = failure_stage(crit, c.x, x, ref[0], u_cmd, alive, c.status, sim.attitude)
     keep = alive & (status == metrics.OK)
-    new = (x, cstate, act, u_cmd, u_last, sat, acc)
+    new = (x, cstate, act, u_cmd, h_last, sat, acc)
     kept = jax.tree.map(lambda a, b: jnp.where(keep, a, b), new, tuple(c[:7]))
     nxt = Carry(*kept, status, jnp.where(alive & (status != metrics.OK), t + dt_c, c.fail_time))
     series = (t, c.x, ref[0], u_cmd, u_app[-1]) if sim.record else None
