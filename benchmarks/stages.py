@@ -34,12 +34,10 @@ def one(config: str, batch: int, ablate: str) -> dict:
     from omnijax import actuators, control, perturbations, plant, rollout, setup
 
     if ablate == "actuators":
-        def stages(segments, dt):
-            def held(g):
-                c = g.y0 + g.sg * g.gap
-                z = jnp.zeros_like(c)
-                return (c, z), (c, z), (c, z), c
-            return tuple(held(g) for g in segments)
+        def stages(a, y0, c, dt):
+            u, _, sat = actuators.applied(a, c, jnp.zeros_like(c))
+            z = jnp.zeros_like(c)
+            return c, (u, u, u), (z, z, z), sat, u
         actuators.stages = stages
     elif ablate == "controller":
         rollout.control_stage = lambda sim, model, c, ref, dt_c: (

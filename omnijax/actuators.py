@@ -28,7 +28,7 @@ class ActuatorParams(NamedTuple):
 
 
 class ActuatorState(NamedTuple):
-    y: tuple  # nu lag outputs, one scalar per channel (``channels``)
+    y: jnp.ndarray  # (nu,) lag outputs
     buf: jnp.ndarray  # (max_delay + 1, nu) most recent command first
 
 
@@ -42,7 +42,7 @@ def channels(v) -> tuple:
 
 def init(u0, max_delay: int) -> ActuatorState:
     """Actuators at rest at u0, the delay line filled with u0."""
-    return ActuatorState(channels(u0), jnp.broadcast_to(u0, (max_delay + 1,) + u0.shape))
+    return ActuatorState(u0, jnp.broadcast_to(u0, (max_delay + 1,) + u0.shape))
 
 
 def delayed(a: ActuatorParams, s: ActuatorState, u_cmd):
@@ -110,10 +110,19 @@ def integral(g: Segment, T):
     return ramp + tail
 
 
-def stages(segments, dt):
-    """Per channel, (y, y') at the RK4 stage times (``_stages``) of its ``Segment``; the channels'
-    together kept (``fusion.kept``): computed once."""
-    return fusion.kept(lambda gs: tuple(_stages(g, dt) for g in gs), tuple(segments))
+def stages(a: ActuatorParams, y0, c, dt):
+    """The lag's exact solution at the RK4 stage times from y0 to the target c, then the error and
+    the clamp (``applied``), on (nu,) arrays (elementwise over the channels), computed once and kept
+    (``fusion.kept``: a few (B, nu) buffers, not a few per channel): (y(dt), the next lag state;
+    (u_0, u_h, u_1); (u'_0, u'_h, u'_1); saturated at any stage; u(0+), ``_stages``'s last value)."""
+    return fusion.kept(_applied_stages, a, y0, c, dt)
+
+
+def _applied_stages(a: ActuatorParams, y0, c, dt):
+    (y_0, yd_0), (y_h, yd_h), (y_1, yd_1), y_p = _stages(segment(a, y0, c), dt)
+    (u0, ud0, s0), (uh, udh, sh), (u1, ud1, s1) = (applied(a, y, yd) for y, yd in
+                                                   ((y_0, yd_0), (y_h, yd_h), (y_1, yd_1)))
+    return y_1, (u0, uh, u1), (ud0, udh, ud1), s0 | sh | s1, applied(a, y_p, yd_0)[0]
 
 
 def _stages(g: Segment, dt):

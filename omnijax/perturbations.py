@@ -8,6 +8,9 @@ perturbations). A magnitude is a fixed value, ``{uniform: [lo, hi]}`` or ``{norm
 
 Randomness: draw ``i`` of a run with ``seed`` uses ``fold_in(PRNGKey(seed), i)`` and, for
 kind ``j``, ``fold_in(that, j)``; results do not depend on batch size, chunking or devices.
+The short kinds are drawn in one vmap over the kinds (``_short``: the same values, fewer random
+calls to compile), and the two sequences (random disturbance, Dryden gusts) only when their kind
+is on.
 """
 from __future__ import annotations
 
@@ -304,9 +307,12 @@ def no_quantiles(dtype=jnp.float32):
     return jnp.full(len(NAMES), jnp.nan, dtype)
 
 
-def _sample(ps: PerturbationSet, i: int, key, shape, q=None, signed=True):
-    """Magnitudes of kind i, signed as its sign option says. ``q`` (scalar, NaN: random) fixes
-    the magnitude at that quantile of the kind's distribution (sensitivity analysis)."""
+def _draw(ps: PerturbationSet, i, key, shape, q=None):
+    """(magnitude, sign) of kind i: the magnitude from its distribution, the sign from its sign
+    option (random: +-1 with equal odds). ``q`` (scalar, NaN: random) fixes the magnitude at that
+    quantile of the kind's distribution (sensitivity analysis). ``i`` may be traced (``_short``).
+    Every element's value depends only on the key, the kind and its flat index (JAX's partitionable
+    threefry), so the first n elements of a longer draw are the draw of n elements."""
     k1, k2, k3 = jax.random.split(jax.random.fold_in(key, i), 3)
     dt = ps.lo.dtype
     u = jax.random.uniform(k1, shape, dt)
@@ -316,21 +322,40 @@ def _sample(ps: PerturbationSet, i: int, key, shape, q=None, signed=True):
         u = jnp.where(jnp.isnan(q), u, jnp.broadcast_to(q, shape).astype(dt))
         z = jnp.where(jnp.isnan(q), z, jnp.broadcast_to(jax.scipy.special.ndtri(qc), shape).astype(dt))
     mag = jnp.where(ps.normal[i] > 0, ps.mu[i] + ps.sd[i] * z, ps.lo[i] + (ps.hi[i] - ps.lo[i]) * u)
-    if not signed:
-        return mag
     rsign = jnp.where(jax.random.bernoulli(k3, 0.5, shape), 1.0, -1.0).astype(dt)
-    return mag * jnp.where(ps.sign[i] == 0, rsign, ps.sign[i])
+    return mag, jnp.where(ps.sign[i] == 0, rsign, ps.sign[i])
 
 
-def _horizontal(ps: PerturbationSet, i: int, key, n, random_direction, q):
-    """(n, 2) horizontal disturbance, fraction of g: per axis with signs, or the resultant of the
-    two per-axis magnitudes turned to a random direction (one per row)."""
-    axes = _sample(ps, i, key, (n, 2), q)
-    mag = _sample(ps, i, key, (n, 2), q, signed=False)
+def _sample(ps: PerturbationSet, i: int, key, shape, q=None, signed=True):
+    """Magnitudes of kind i (``_draw``), signed as its sign option says, or unsigned."""
+    mag, sign = _draw(ps, i, key, shape, q)
+    return mag * sign if signed else mag
+
+
+def _direction(key, i: int, n: int, dtype):
+    """(n,) random horizontal directions, rad, of disturbance kind i."""
+    return jax.random.uniform(jax.random.fold_in(jax.random.fold_in(key, i), 7), (n,), dtype, 0.0, 2 * jnp.pi)
+
+
+def _horizontal(mag, sign, ang, random_direction):
+    """(n, 2) horizontal disturbance, fraction of g, from a kind's (n, 2) magnitudes and signs: per
+    axis with signs, or the resultant of the two per-axis magnitudes turned to the direction ang (n,)."""
     r = jnp.sqrt(jnp.sum(mag * mag, axis=1))
-    ang = jax.random.uniform(jax.random.fold_in(jax.random.fold_in(key, i), 7), (n,), mag.dtype, 0.0, 2 * jnp.pi)
     turned = r[:, None] * jnp.stack([jnp.cos(ang), jnp.sin(ang)], axis=1)
-    return jnp.where(random_direction > 0, turned, axes)
+    return jnp.where(random_direction > 0, turned, mag * sign)
+
+
+SHORT = tuple(n for n in BUILT_IN if n != "random_disturbance")
+"""The built-in kinds of at most a few values per draw, drawn together by ``_short``."""
+
+
+def _short(ps: PerturbationSet, key, q, length: int) -> dict:
+    """{kind: (magnitude, sign)}, each (length,), of every ``SHORT`` kind at once: one vmap over the
+    kinds of ``_draw``, the same values as one call per kind (their first elements, ``_draw``) in
+    fewer random calls, each a loop of its own in the compiled program (compile time)."""
+    idx = np.array([INDEX[n] for n in SHORT])
+    mag, sign = jax.vmap(lambda i, qi: _draw(ps, i, key, (length,), qi))(jnp.asarray(idx), q[idx])
+    return {n: (mag[j], sign[j]) for j, n in enumerate(SHORT)}
 
 
 class Draw(NamedTuple):
@@ -350,7 +375,13 @@ def sample(ps: PerturbationSet, nominal: Params, limits, key, nu: int, dt: float
     on = lambda name: ps.on[INDEX[name]]  # noqa: E731
     f = nominal.m.dtype
     q = no_quantiles(f) if q is None else q
-    val = lambda name, shape=(), **kw: _sample(ps, INDEX[name], key, shape, q[INDEX[name]], **kw)  # noqa: E731
+    nr, ns = n_rotors, nu - n_rotors
+    short = _short(ps, key, q, max(nr, ns, 3, 2))
+
+    def val(name, shape=(), signed=True):  # kind ``name``'s first prod(shape) values
+        mag, sign = (a[:math.prod(shape)].reshape(shape) for a in short[name])
+        return mag * sign if signed else mag
+
     one = jnp.ones((), f)
     dist_dt = dt if dist_dt is None else dist_dt
 
@@ -365,7 +396,6 @@ def sample(ps: PerturbationSet, nominal: Params, limits, key, nu: int, dt: float
                              k_m=nominal.k_m * (1 + d_kf), J_r=nominal.J_r * gyro, e=e_plant)
     ctrl = nominal._replace(e=jnp.where(unm > 0, jnp.zeros((), f), nominal.e))
 
-    nr, ns = n_rotors, nu - n_rotors
     inf = jnp.asarray(jnp.inf, f)
     sd_on, sd_val = on("servo_delay"), val("servo_delay", signed=False)
     reading = ps.servo_reading
@@ -388,24 +418,34 @@ def sample(ps: PerturbationSet, nominal: Params, limits, key, nu: int, dt: float
     act = ActuatorParams(tau, delay, rate, jnp.concatenate([gain_b, gain_s]),
                          jnp.concatenate([jnp.zeros(nr, f), offset_s]), limits[0], limits[1])
 
-    xi_c = on("constant_disturbance") * _horizontal(ps, INDEX["constant_disturbance"], key, 1, ps.cd_direction,
-                                                     q[INDEX["constant_disturbance"]])[0]
+    xi_c = on("constant_disturbance") * _horizontal(val("constant_disturbance", (1, 2), signed=False),
+                                                     short["constant_disturbance"][1][:2].reshape(1, 2),
+                                                     _direction(key, INDEX["constant_disturbance"], 1, f),
+                                                     ps.cd_direction)[0]
     a_const = jnp.concatenate([xi_c * nominal.g, jnp.zeros(4, f)])
-    xi = on("random_disturbance") * _horizontal(ps, INDEX["random_disturbance"], key, n_dist, ps.rd_direction,
-                                                 q[INDEX["random_disturbance"]])
+    # The two sequences (n_dist values per draw) are computed only when their kind is on: ``ps`` is
+    # the cell's, the same for every draw, so under vmap the conditional stays one (off: zeros).
+    i_rd = INDEX["random_disturbance"]
+    xi = jax.lax.cond(on("random_disturbance") > 0,
+                      lambda: on("random_disturbance") * _horizontal(*_draw(ps, i_rd, key, (n_dist, 2), q[i_rd]),
+                                                                     _direction(key, i_rd, n_dist, f), ps.rd_direction),
+                      lambda: jnp.zeros((n_dist, 2), f))
     a_seq = jnp.concatenate([xi * nominal.g, jnp.zeros((n_dist, 1), f)], axis=1)
-    # Dryden gusts: generated once per draw at the disturbance rate, by a scan of their own.
-    filt = turbulence.make_filter(ps.dryden_w20 * val("dryden_turbulence", signed=False), ps.dryden_altitude,
-                                  ps.dryden_airspeed, dist_dt, f)
-    gust = turbulence.gust_sequence(filt, jax.random.fold_in(key, 1000 + INDEX["dryden_turbulence"]), n_dist)
-    a_seq = a_seq + on("dryden_turbulence") * ps.dryden_drag * gust.astype(f)
+
+    def gusts():  # Dryden gusts, generated once per draw at the disturbance rate, by a scan of their own
+        filt = turbulence.make_filter(ps.dryden_w20 * val("dryden_turbulence", signed=False), ps.dryden_altitude,
+                                      ps.dryden_airspeed, dist_dt, f)
+        gust = turbulence.gust_sequence(filt, jax.random.fold_in(key, 1000 + INDEX["dryden_turbulence"]), n_dist)
+        return on("dryden_turbulence") * ps.dryden_drag * gust.astype(f)
+
+    a_seq = a_seq + jax.lax.cond(on("dryden_turbulence") > 0, gusts, lambda: jnp.zeros((n_dist, 3), f))
     M_d = on("torque_disturbance") * val("torque_disturbance", (3,))
 
     draw = Draw(plant, ctrl, act, a_const, a_seq, M_d)
     registered = {}
     for name in NAMES[len(BUILT_IN):]:
         kind, flag = KINDS[name], on(name)
-        value = flag * val(name, tuple(kind.shape), signed="sign" in kind.options)
+        value = flag * _sample(ps, INDEX[name], key, tuple(kind.shape), q[INDEX[name]], signed="sign" in kind.options)
         new = kind.apply(draw, value)
         draw = draw._replace(**{fld: jax.tree.map(lambda a, b, f=flag: jnp.where(f > 0, a, b).astype(b.dtype),
                                                   getattr(new, fld), getattr(draw, fld))

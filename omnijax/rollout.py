@@ -144,9 +144,9 @@ class Carry(NamedTuple):
 class Stages(NamedTuple):
     """The actuator output over one plant step, at the RK4 stage times 0, dt/2, dt."""
 
-    u: tuple  # (u_0, u_h, u_1), each a tuple over the channels (u_0: Simpson-exact, ``actuators.stages``)
+    u: tuple  # (u_0, u_h, u_1), each (nu,) or (held) one scalar per channel (u_0: Simpson-exact, ``actuators.stages``)
     u_dot: tuple  # their rates (rotor accelerations, servo rates)
-    sat: tuple  # clamped at any stage, per channel
+    sat: tuple  # clamped at any stage, per channel ((nu,) or a tuple)
     u_start: tuple  # the value just after the step's start (a lag-free channel has jumped)
     held: bool = False  # static: one value over the whole step (no lag, no rate limit), actuation computed once
 
@@ -184,26 +184,19 @@ def control_metrics_stage(acc: metrics.Acc, k, t, dt_c, in_win, alive, e_p, e_o,
 
 def actuator_stage(a: actuators.ActuatorParams, a_ch: tuple, s: actuators.ActuatorState, u_cmd, dt, dynamics=True):
     """Delay line, then the lag's exact solution at the RK4 stage times, error and clamp:
-    (new actuator state, Stages). ``a_ch`` is ``a`` per channel (``actuators.channels``): every
-    value from the delayed target on is one scalar per channel. ``dynamics`` False (static: the
-    cell has no lag and no rate limit, ``perturbations.actuator_dynamics``): the lag is the
-    identity, so the delayed command itself is held over the step with zero rate; the full
-    solution gives the same values to round-off, at about a third of the step's cost."""
+    (new actuator state, Stages). With ``dynamics`` (the cell may have a lag or a rate limit), the
+    lag on (nu,) arrays, kept (``actuators.stages``). ``dynamics`` False (static: the cell has no lag
+    and no rate limit, ``perturbations.actuator_dynamics``): the lag is the identity, so the delayed
+    command itself is held over the step with zero rate, one scalar per channel (``a_ch`` is ``a``
+    per channel, ``actuators.channels``); the full solution gives the same values to round-off, at
+    about a third of the step's cost."""
     buf, target = actuators.delayed(a, s, u_cmd)
-    target = actuators.channels(target)
-
-    def applied(ys, y_dots):  # (u, u', saturated), each one tuple over the channels
-        return tuple(zip(*(actuators.applied(ai, y, yd) for ai, y, yd in zip(a_ch, ys, y_dots))))
-
     if not dynamics:
-        u, u_dot, sat = applied(target, tuple(jnp.zeros_like(c) for c in target))
+        u, u_dot, sat = zip(*(actuators.applied(ai, c, jnp.zeros_like(c))
+                              for ai, c in zip(a_ch, actuators.channels(target))))
         return actuators.ActuatorState(target, buf), Stages((u, u, u), (u_dot, u_dot, u_dot), sat, u, held=True)
-    per = actuators.stages((actuators.segment(ai, y, c) for ai, y, c in zip(a_ch, s.y, target)), dt)
-    (u0, ud0, s0), (uh, udh, sh), (u1, ud1, s1) = (applied(*zip(*(ch[k] for ch in per))) for k in range(3))
-    u_start = applied(tuple(ch[3] for ch in per), tuple(ch[0][1] for ch in per))[0]
-    sat = tuple(a | b | c for a, b, c in zip(s0, sh, s1))
-    return actuators.ActuatorState(tuple(ch[2][0] for ch in per), buf), Stages((u0, uh, u1), (ud0, udh, ud1), sat,
-                                                                             u_start)
+    y, u, u_dot, sat, u_start = actuators.stages(a, s.y, target, dt)
+    return actuators.ActuatorState(y, buf), Stages(u, u_dot, sat, u_start)
 
 
 def plant_stage(cfg: Configuration, p: Params, Gb, x, st: Stages, h_last, a_d, M_d, dt, attitude=D.ATTITUDE):

@@ -128,12 +128,19 @@ def make_filter(w20, altitude, airspeed, dt, dtype=jnp.float32) -> DrydenFilter:
     phi_u, g_u = _first_order(V * dt / L_u)
     A_v, G_v = _double_pole(V * dt / L_v)
     A_w, G_w = _double_pole(V * dt / L_w)
-    A_d = jnp.zeros((N_STATE, N_STATE), dtype).at[0, 0].set(phi_u).at[1:3, 1:3].set(A_v).at[3:5, 3:5].set(A_w)
-    G_d = jnp.zeros((N_STATE, N_STATE), dtype).at[0, 0].set(g_u).at[1:3, 1:3].set(G_v).at[3:5, 3:5].set(G_w)
-    C = (jnp.zeros((3, N_STATE), dtype).at[0, 0].set(s_u)
-         .at[1, 1].set(0.5 * s_v).at[1, 2].set(0.5 * SQRT3 * s_v)
-         .at[2, 3].set(0.5 * s_w).at[2, 4].set(0.5 * SQRT3 * s_w))
-    return DrydenFilter(A_d, G_d, C, jnp.stack([s_u, s_v, s_w]), jnp.stack([L_u, L_v, L_w]), V, dt)
+    z = jnp.zeros((), dtype)
+    C = jnp.stack([jnp.stack([s_u, z, z, z, z]), jnp.stack([z, 0.5 * s_v, 0.5 * SQRT3 * s_v, z, z]),
+                   jnp.stack([z, z, z, 0.5 * s_w, 0.5 * SQRT3 * s_w])])
+    return DrydenFilter(_block_diagonal(phi_u, A_v, A_w), _block_diagonal(g_u, G_v, G_w), C,
+                        jnp.stack([s_u, s_v, s_w]), jnp.stack([L_u, L_v, L_w]), V, dt)
+
+
+def _block_diagonal(u, v, w):
+    """(5, 5): the scalar u and the 2x2 blocks v and w on the diagonal, stacked (no scatters)."""
+    z = jnp.zeros_like(u)
+    return jnp.stack([jnp.stack([u, z, z, z, z]),
+                      jnp.stack([z, v[0, 0], v[0, 1], z, z]), jnp.stack([z, v[1, 0], v[1, 1], z, z]),
+                      jnp.stack([z, z, z, w[0, 0], w[0, 1]]), jnp.stack([z, z, z, w[1, 0], w[1, 1]])])
 
 
 def step(filt: DrydenFilter, z, xi):

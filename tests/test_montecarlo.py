@@ -205,3 +205,23 @@ def test_engine_rows_and_deterministic_cells():
     full = runner.run_draws(sim, inputs, 4, np.arange(3), chunk=3)
     # (the shortcut runs a batch of another shape: float32 rows agree to 1e-5, as across chunk sizes)
     np.testing.assert_allclose(df["rms_pos"].to_numpy(), full["rms_pos"], rtol=1e-5)
+
+
+@pytest.mark.parametrize("dtype", [jnp.float32, F64])
+def test_kinds_drawn_together_are_the_per_kind_draws(dtype):
+    """``perturbations._short`` draws every short kind in one vmap over the kinds (a fraction of the
+    compile time): the first n values of each kind's row are bit for bit its own draw of n values,
+    at every shape ``sample`` takes from it, random and at fixed quantiles."""
+    ps = perturbations.build([{"kind": k, "sign": "random"} if k == "constant_disturbance" else k for k in ALL], dtype)
+    key = perturbations.draw_key(7, 11)
+    q = perturbations.no_quantiles(dtype).at[perturbations.INDEX["mass"]].set(0.3)
+    q = q.at[perturbations.INDEX["bldc_error"]].set(0.9)
+    rows = jax.jit(lambda k, q: perturbations._short(ps, k, q, 4))(key, q)
+    for name in perturbations.SHORT:
+        i = perturbations.INDEX[name]
+        for shape in ((), (1, 2), (3,), (4,)):
+            n = int(np.prod(shape))
+            mag, sign = jax.jit(lambda k, q, i=i, shape=shape: perturbations._draw(ps, i, k, shape, q[i]))(key, q)
+            np.testing.assert_array_equal(np.asarray(rows[name][0])[:n].reshape(shape), mag, err_msg=name)
+            np.testing.assert_array_equal(np.asarray(rows[name][1])[:n].reshape(shape), sign, err_msg=name)
+
