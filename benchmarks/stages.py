@@ -34,7 +34,7 @@ def one(config: str, batch: int, ablate: str) -> dict:
     from omnijax import actuators, control, perturbations, plant, rollout, setup
 
     if ablate == "actuators":
-        def stages(a, y0, c, dt):
+        def stages(a, lag, y0, c, dt):
             u, _, sat = actuators.applied(a, c, jnp.zeros_like(c))
             z = jnp.zeros_like(c)
             return c, (u, u, u), (z, z, z), sat, u

@@ -53,6 +53,30 @@ def delayed(a: ActuatorParams, s: ActuatorState, u_cmd):
     return buf, jnp.take_along_axis(buf, a.delay[None, :], axis=0)[0]
 
 
+class Lag(NamedTuple):
+    """A draw's constants of the lag's solution over plant steps of dt (``lag_constants``), per
+    channel: what the step would otherwise recompute (no division and one exponential per step)."""
+
+    r: jnp.ndarray  # rate limit (0 where none: the ramp never runs)
+    inv_r: jnp.ndarray  # 1 / r (0 where none)
+    r_tau: jnp.ndarray  # the gap beyond which the rate limit binds: r tau (0 without lag; inf without rate limit)
+    tau: jnp.ndarray  # s (0 where none)
+    inv_tau: jnp.ndarray  # 1 / tau (0 where none)
+    k_h: jnp.ndarray  # e^{-dt/(2 tau)}, the decay over half a step (0 where no lag)
+    lagged: jnp.ndarray  # tau > 0
+
+
+def lag_constants(a: ActuatorParams, dt) -> Lag:
+    """The ``Lag`` of ``a`` for plant steps of dt (s)."""
+    limited, lagged = jnp.isfinite(a.rate), a.tau > 0
+    tau = jnp.where(lagged, a.tau, 0.0)
+    inv_tau = jnp.where(lagged, 1.0 / jnp.where(lagged, a.tau, 1.0), 0.0)
+    r = jnp.where(limited, a.rate, 0.0)
+    return Lag(r, jnp.where(limited, 1.0 / jnp.where(limited, a.rate, 1.0), 0.0),
+               jnp.where(limited, r * tau, jnp.inf), tau, inv_tau,
+               jnp.where(lagged, jnp.exp(-0.5 * dt * inv_tau), 0.0), lagged)
+
+
 class Segment(NamedTuple):
     """The exact solution of y' = clip((c - y)/tau, -r, r) from y0 over a step (per channel):
     a rate-limited ramp of slope sg r until t1, then the exponential approach from the gap d1."""
@@ -60,66 +84,73 @@ class Segment(NamedTuple):
     y0: jnp.ndarray
     sg: jnp.ndarray  # sign of c - y0
     gap: jnp.ndarray  # |c - y0|
-    r: jnp.ndarray  # rate limit (1 where none: unused then)
+    ramp: jnp.ndarray  # distance covered on the ramp, gap - d1
     t1: jnp.ndarray  # end of the ramp, s (0: no ramp)
     d1: jnp.ndarray  # gap left at t1
-    tau: jnp.ndarray  # tau (1 where tau = 0: unused then)
-    lagged: jnp.ndarray  # tau > 0
+    lag: Lag
 
 
-def segment(a: ActuatorParams, y0, c) -> Segment:
-    """Constants of the step's closed-form solution; nothing here depends on the time s."""
+def segment(lag: Lag, y0, c) -> Segment:
+    """Constants of the step's closed-form solution; nothing here depends on the time s. The ramp
+    runs while the gap exceeds r tau (without lag: all of it; without rate limit: never)."""
     d0 = c - y0
     sg, gap = jnp.sign(d0), jnp.abs(d0)
-    limited = jnp.isfinite(a.rate)
-    r = jnp.where(limited, a.rate, 1.0)
-    lagged = a.tau > 0
-    tau = jnp.where(lagged, a.tau, 1.0)
-    ramp = jnp.where(lagged, jnp.maximum(gap - r * tau, 0.0), gap)  # distance covered at the rate limit
-    t1 = jnp.where(limited, ramp / r, 0.0)
-    d1 = jnp.where(limited, gap - ramp, gap)
-    return Segment(y0, sg, gap, r, t1, d1, tau, lagged)
+    ramp = jnp.maximum(gap - lag.r_tau, 0.0)
+    return Segment(y0, sg, gap, ramp, ramp * lag.inv_r, gap - ramp, lag)
+
+
+def _new_values(lag: Lag, y0, c) -> Segment:
+    """``segment`` without its inputs y0 and lag (None), so that a barrier returns no copies of them."""
+    return segment(lag, y0, c)._replace(y0=None, lag=None)
 
 
 def output(g: Segment, s):
     """(y(s), y'(s)) of the lag at time s >= 0 into the step (s = 0 gives the value just after
     the step's start: a channel without lag or rate limit has jumped to its target)."""
-    on_ramp = s < g.t1
-    since = jnp.maximum(s - g.t1, 0.0)
-    decay = jnp.where(g.lagged, jnp.exp(-since / g.tau), 0.0)  # e^{-(s - t1)/tau}
+    L = g.lag
+    decay = jnp.where(L.lagged, jnp.exp(-jnp.maximum(s - g.t1, 0.0) * L.inv_tau), 0.0)  # e^{-(s - t1)/tau}
+    return _at(g, s < g.t1, s, decay)
+
+
+def _at(g: Segment, on_ramp, s, decay):
+    """(y(s), y'(s)) given whether s is on the ramp and the decay e^{-(s - t1)/tau} there."""
     approach = 1.0 - decay  # its rounding (~1e-7 of d1 in float32) is far below any effect
-    y = g.y0 + g.sg * jnp.where(on_ramp, g.r * s, (g.gap - g.d1) + g.d1 * approach)
-    y_dot = g.sg * jnp.where(on_ramp, g.r, g.d1 * decay / g.tau)
+    y = g.y0 + g.sg * jnp.where(on_ramp, g.lag.r * s, g.ramp + g.d1 * approach)
+    y_dot = g.sg * jnp.where(on_ramp, g.lag.r, g.d1 * decay * g.lag.inv_tau)
     return y, y_dot
 
 
 def start_value(g: Segment):
     """y(0+) of ``output(g, 0)`` without its exponential: at s = 0 the decay e^{-(s - t1)/tau} is
-    exactly 1 (t1 >= 0), so off the ramp y = y0 + sg (gap - d1) with a lag, y0 + sg gap without."""
-    off_ramp = jnp.where(g.lagged, g.gap - g.d1, g.gap)
-    return g.y0 + g.sg * jnp.where(g.t1 > 0, 0.0, off_ramp)
+    exactly 1 (t1 >= 0), so off the ramp y = y0 + sg ramp with a lag, y0 + sg gap without."""
+    return g.y0 + g.sg * jnp.where(g.t1 > 0, 0.0, jnp.where(g.lag.lagged, g.ramp, g.gap))
 
 
-def integral(g: Segment, T):
-    """The integral of y(s) over [0, T], in closed form (ramp, then exponential approach)."""
+def integral(g: Segment, T, decay_T=None):
+    """The integral of y(s) over [0, T], in closed form (ramp, then exponential approach);
+    ``decay_T``: e^{-(T - t1)^+/tau} where the caller has it (otherwise computed here)."""
+    L = g.lag
     a = jnp.minimum(g.t1, T)
-    ramp = g.y0 * a + g.sg * g.r * a * a / 2
     rest = jnp.maximum(T - g.t1, 0.0)
+    approach = -jnp.expm1(-rest * L.inv_tau) if decay_T is None else 1.0 - decay_T
     settled = g.y0 + g.sg * g.gap  # the target c
-    tail = rest * settled - jnp.where(g.lagged, g.sg * g.d1 * g.tau * -jnp.expm1(-rest / g.tau), 0.0)
-    return ramp + tail
+    return g.y0 * a + g.sg * L.r * a * a * 0.5 + rest * settled - g.sg * g.d1 * L.tau * approach
 
 
-def stages(a: ActuatorParams, y0, c, dt):
+def stages(a: ActuatorParams, lag: Lag, y0, c, dt):
     """The lag's exact solution at the RK4 stage times from y0 to the target c, then the error and
     the clamp (``applied``), on (nu,) arrays (elementwise over the channels), computed once and kept
     (``fusion.kept``: a few (B, nu) buffers, not a few per channel): (y(dt), the next lag state;
-    (u_0, u_h, u_1); (u'_0, u'_h, u'_1); saturated at any stage; u(0+), ``_stages``'s last value)."""
-    return fusion.kept(_applied_stages, a, y0, c, dt)
+    (u_0, u_h, u_1); (u'_0, u'_h, u'_1); saturated at any stage; u(0+), ``_stages``'s last value).
+    ``lag``: ``lag_constants(a, dt)``."""
+    return fusion.kept(_applied_stages, a, lag, y0, c, dt)
 
 
-def _applied_stages(a: ActuatorParams, y0, c, dt):
-    (y_0, yd_0), (y_h, yd_h), (y_1, yd_1), y_p = _stages(segment(a, y0, c), dt)
+def _applied_stages(a: ActuatorParams, lag: Lag, y0, c, dt):
+    # The segment's values, then the seven stage values, each kept: XLA:CPU would otherwise copy
+    # the chain into each of the nine outputs' fusions (measured: 1.07x on the step, every kind on).
+    g = fusion.kept(_new_values, lag, y0, c)._replace(y0=y0, lag=lag)
+    (y_0, yd_0), (y_h, yd_h), (y_1, yd_1), y_p = fusion.kept(_stages, g, dt)
     (u0, ud0, s0), (uh, udh, sh), (u1, ud1, s1) = (applied(a, y, yd) for y, yd in
                                                    ((y_0, yd_0), (y_h, yd_h), (y_1, yd_1)))
     return y_1, (u0, uh, u1), (ud0, udh, ud1), s0 | sh | s1, applied(a, y_p, yd_0)[0]
@@ -132,10 +163,18 @@ def _stages(g: Segment, dt):
     Simpson's O(dt^4) error (fourth order kept); for a lag faster than the step (100 us against
     1 ms) the body feels the lag's true average instead of a transient the stages miss. A channel
     without lag or rate limit jumps at s = 0 (``yp`` = y(0+), the last value returned): the rollout
-    applies that jump's momentum exchange itself, so the rates integrate from y(0+)."""
-    yp, (yh, ydh), (y1, yd1) = start_value(g), output(g, 0.5 * dt), output(g, dt)
-    y0 = 6.0 * integral(g, dt) / dt - 4.0 * yh - y1
-    yd0 = 6.0 * (y1 - yp) / dt - 4.0 * ydh - yd1  # from y(0+): a lag-free jump is not a rate
+    applies that jump's momentum exchange itself, so the rates integrate from y(0+).
+
+    One exponential per channel: off the ramp at dt/2 (t1 <= dt/2), e^{-(dt - t1)/tau} is
+    e^{-(dt/2 - t1)/tau} k_h; on it, only the decay at dt is used."""
+    L, half = g.lag, 0.5 * dt
+    past = g.t1 > half  # the ramp outlasts half the step
+    e = jnp.where(L.lagged, jnp.exp(-jnp.where(past, jnp.maximum(dt - g.t1, 0.0), half - g.t1) * L.inv_tau), 0.0)
+    decay_1 = jnp.where(past, e, e * L.k_h)
+    yp, (yh, ydh), (y1, yd1) = start_value(g), _at(g, past, half, e), _at(g, dt < g.t1, dt, decay_1)
+    six_dt = 6.0 / dt
+    y0 = integral(g, dt, decay_1) * six_dt - 4.0 * yh - y1
+    yd0 = (y1 - yp) * six_dt - 4.0 * ydh - yd1  # from y(0+): a lag-free jump is not a rate
     return (y0, yd0), (yh, ydh), (y1, yd1), yp
 
 

@@ -350,9 +350,10 @@ SHORT = tuple(n for n in BUILT_IN if n != "random_disturbance")
 
 
 def _short(ps: PerturbationSet, key, q, length: int) -> dict:
-    """{kind: (magnitude, sign)}, each (length,), of every ``SHORT`` kind at once: one vmap over the
-    kinds of ``_draw``, the same values as one call per kind (their first elements, ``_draw``) in
-    fewer random calls, each a loop of its own in the compiled program (compile time)."""
+    """{kind: (magnitude, sign)}, each (length,), of every ``SHORT`` kind at once, by one vmap of
+    ``_draw`` over the kinds. A kind's first n elements are its draw of n values (``_draw``), so
+    these are the values of one call per kind; one call instead of 13 matters because XLA:CPU
+    compiles each random call into a loop of its own (compile time)."""
     idx = np.array([INDEX[n] for n in SHORT])
     mag, sign = jax.vmap(lambda i, qi: _draw(ps, i, key, (length,), qi))(jnp.asarray(idx), q[idx])
     return {n: (mag[j], sign[j]) for j, n in enumerate(SHORT)}
@@ -378,8 +379,11 @@ def sample(ps: PerturbationSet, nominal: Params, limits, key, nu: int, dt: float
     nr, ns = n_rotors, nu - n_rotors
     short = _short(ps, key, q, max(nr, ns, 3, 2))
 
-    def val(name, shape=(), signed=True):  # kind ``name``'s first prod(shape) values
-        mag, sign = (a[:math.prod(shape)].reshape(shape) for a in short[name])
+    def parts(name, shape=()):  # (magnitude, sign) of kind ``name``'s first prod(shape) values
+        return tuple(a[:math.prod(shape)].reshape(shape) for a in short[name])
+
+    def val(name, shape=(), signed=True):
+        mag, sign = parts(name, shape)
         return mag * sign if signed else mag
 
     one = jnp.ones((), f)
@@ -418,18 +422,20 @@ def sample(ps: PerturbationSet, nominal: Params, limits, key, nu: int, dt: float
     act = ActuatorParams(tau, delay, rate, jnp.concatenate([gain_b, gain_s]),
                          jnp.concatenate([jnp.zeros(nr, f), offset_s]), limits[0], limits[1])
 
-    xi_c = on("constant_disturbance") * _horizontal(val("constant_disturbance", (1, 2), signed=False),
-                                                     short["constant_disturbance"][1][:2].reshape(1, 2),
+    xi_c = on("constant_disturbance") * _horizontal(*parts("constant_disturbance", (1, 2)),
                                                      _direction(key, INDEX["constant_disturbance"], 1, f),
                                                      ps.cd_direction)[0]
     a_const = jnp.concatenate([xi_c * nominal.g, jnp.zeros(4, f)])
     # The two sequences (n_dist values per draw) are computed only when their kind is on: ``ps`` is
     # the cell's, the same for every draw, so under vmap the conditional stays one (off: zeros).
+    def when_on(name, fn, shape):
+        return jax.lax.cond(on(name) > 0, fn, lambda: jnp.zeros(shape, f))
+
     i_rd = INDEX["random_disturbance"]
-    xi = jax.lax.cond(on("random_disturbance") > 0,
-                      lambda: on("random_disturbance") * _horizontal(*_draw(ps, i_rd, key, (n_dist, 2), q[i_rd]),
-                                                                     _direction(key, i_rd, n_dist, f), ps.rd_direction),
-                      lambda: jnp.zeros((n_dist, 2), f))
+    xi = when_on("random_disturbance",
+                 lambda: on("random_disturbance") * _horizontal(*_draw(ps, i_rd, key, (n_dist, 2), q[i_rd]),
+                                                                _direction(key, i_rd, n_dist, f), ps.rd_direction),
+                 (n_dist, 2))
     a_seq = jnp.concatenate([xi * nominal.g, jnp.zeros((n_dist, 1), f)], axis=1)
 
     def gusts():  # Dryden gusts, generated once per draw at the disturbance rate, by a scan of their own
@@ -438,7 +444,7 @@ def sample(ps: PerturbationSet, nominal: Params, limits, key, nu: int, dt: float
         gust = turbulence.gust_sequence(filt, jax.random.fold_in(key, 1000 + INDEX["dryden_turbulence"]), n_dist)
         return on("dryden_turbulence") * ps.dryden_drag * gust.astype(f)
 
-    a_seq = a_seq + jax.lax.cond(on("dryden_turbulence") > 0, gusts, lambda: jnp.zeros((n_dist, 3), f))
+    a_seq = a_seq + when_on("dryden_turbulence", gusts, (n_dist, 3))
     M_d = on("torque_disturbance") * val("torque_disturbance", (3,))
 
     draw = Draw(plant, ctrl, act, a_const, a_seq, M_d)

@@ -182,20 +182,22 @@ def control_metrics_stage(acc: metrics.Acc, k, t, dt_c, in_win, alive, e_p, e_o,
     return metrics.accumulate(acc, step)
 
 
-def actuator_stage(a: actuators.ActuatorParams, a_ch: tuple, s: actuators.ActuatorState, u_cmd, dt, dynamics=True):
+def actuator_stage(a: actuators.ActuatorParams, a_ch: tuple, lag, s: actuators.ActuatorState, u_cmd, dt,
+                   dynamics=True):
     """Delay line, then the lag's exact solution at the RK4 stage times, error and clamp:
     (new actuator state, Stages). With ``dynamics`` (the cell may have a lag or a rate limit), the
-    lag on (nu,) arrays, kept (``actuators.stages``). ``dynamics`` False (static: the cell has no lag
-    and no rate limit, ``perturbations.actuator_dynamics``): the lag is the identity, so the delayed
-    command itself is held over the step with zero rate, one scalar per channel (``a_ch`` is ``a``
-    per channel, ``actuators.channels``); the full solution gives the same values to round-off, at
+    lag on (nu,) arrays, kept (``actuators.stages``, with ``lag`` the draw's ``actuators.Lag``).
+    ``dynamics`` False (static: the cell has no lag and no rate limit,
+    ``perturbations.actuator_dynamics``): the lag is the identity, so the delayed command itself is
+    held over the step with zero rate, one scalar per channel (``a_ch`` is ``a`` per channel,
+    ``actuators.channels``; ``lag`` None); the full solution gives the same values to round-off, at
     about a third of the step's cost."""
     buf, target = actuators.delayed(a, s, u_cmd)
     if not dynamics:
         u, u_dot, sat = zip(*(actuators.applied(ai, c, jnp.zeros_like(c))
                               for ai, c in zip(a_ch, actuators.channels(target))))
         return actuators.ActuatorState(target, buf), Stages((u, u, u), (u_dot, u_dot, u_dot), sat, u, held=True)
-    y, u, u_dot, sat, u_start = actuators.stages(a, s.y, target, dt)
+    y, u, u_dot, sat, u_start = actuators.stages(a, lag, s.y, target, dt)
     return actuators.ActuatorState(y, buf), Stages(u, u_dot, sat, u_start)
 
 
@@ -262,6 +264,7 @@ class Lane(NamedTuple):
     model: control.ControlModel  # the controller's nominal model, with the kappa-scaled gains
     Gb_true: tuple  # the true plant's G_b (6, nv) as nested tuples of scalars (row, column)
     act: tuple  # draw.act per channel (``actuators.channels``)
+    lag: actuators.Lag | None  # the lag's constants over a plant step (``actuators.lag_constants``; None: no lag)
     limit: jnp.ndarray  # (len(metrics.DECIDABLE),) the draw stops once a lower bound exceeds this (inf: never)
 
 
@@ -292,7 +295,8 @@ def prepare(sim: Sim, cell: CellInputs, kappa, key, quantiles=None, bounds=None)
     bounds = jnp.full(len(metrics.DECIDABLE), jnp.inf, f) if bounds is None else jnp.asarray(bounds, f)
     Gb = configs.G_b(cfg, draw.plant)
     Gb = tuple(tuple(Gb[i, j] for j in range(nu)) for i in range(6))
-    lane = Lane(draw, model, Gb, actuators.channels(draw.act), bounds + DECIDE_MARGIN * jnp.abs(bounds))
+    lag = actuators.lag_constants(draw.act, jnp.asarray(sim.dt, f)) if sim.actuator_dynamics else None
+    lane = Lane(draw, model, Gb, actuators.channels(draw.act), lag, bounds + DECIDE_MARGIN * jnp.abs(bounds))
     return lane, carry, sampled
 
 
@@ -303,7 +307,7 @@ def control_step(sim: Sim, cell: CellInputs, lane: Lane, c: Carry, k):
 
     def plant_step(state, j):
         x, act, acc, u_cmd, h_last, sat_any = state
-        act, st = actuator_stage(draw.act, lane.act, act, u_cmd, dt, sim.actuator_dynamics)
+        act, st = actuator_stage(draw.act, lane.act, lane.lag, act, u_cmd, dt, sim.actuator_dynamics)
         x, h_last = plant_stage(cfg, draw.plant, lane.Gb_true, x, st, h_last, disturbance(sim, draw, j), draw.M_d,
                                 dt, sim.attitude)
         acc = plant_metrics_stage(cfg, acc, st, dt)

@@ -115,7 +115,7 @@ def test_lag_closed_form_matches_a_fine_integration(tau, rate):
     a = actuators.ActuatorParams(*(jnp.full(n, v, F64) for v in (tau, 0, rate, 1.0, 0.0, -10.0, 10.0)))
     a = a._replace(delay=jnp.zeros(n, jnp.int32))
     y0, c, T = jnp.array([0.2], F64), jnp.array([0.9], F64), 0.05
-    seg = actuators.segment(a, y0, c)
+    seg = actuators.segment(actuators.lag_constants(a, T), y0, c)
     h = T / 200000
     ys, t = [], 0.0
     ts = np.linspace(0, T, 6)[1:]
@@ -146,9 +146,38 @@ def test_start_value_is_the_solution_at_the_step_start():
     a = actuators.ActuatorParams(tau, jnp.zeros(n, jnp.int32), rate, *rest)
     y0 = jnp.array([0.2, -1.0, 0.3, 2.0, 0.0, 7.0, 0.5, 1.0], f)
     c = jnp.array([0.9, 3.0, -0.4, 1.5, 0.0, 6.0, 0.5 + 1e-6, 1.0], f)
-    seg = actuators.segment(a, y0, c)
+    seg = actuators.segment(actuators.lag_constants(a, 1e-3), y0, c)
     assert bool(jnp.any(seg.t1 > 0)) and bool(jnp.any(seg.t1 == 0))  # both branches
     np.testing.assert_array_equal(actuators.start_value(seg), actuators.output(seg, jnp.zeros((), f))[0])
+
+
+@pytest.mark.parametrize("dtype,rtol", [(F64, 1e-13), (jnp.float32, 2e-6)])
+def test_stage_values_are_the_closed_form_at_the_stage_times(dtype, rtol):
+    """``actuators._stages`` (one exponential per channel, the decay at dt from the decay at dt/2)
+    gives ``output`` at dt/2 and dt, y(0+) and the Simpson-exact first stage from ``integral``
+    (with expm1), on channels whose ramp ends at 0, inside either half of the step, past it, and
+    without lag or without rate limit."""
+    dt = 1e-3
+    tau = jnp.array([0.02, 0.02, 0.02, 0.02, 1e-4, 1e-4, 0.0, 0.0, 0.05, 2e-6], dtype)
+    rate = jnp.array([jnp.inf, 30.0, 60.0, 1.0, 2e3, jnp.inf, 40.0, jnp.inf, 1e3, 5e2], dtype)
+    n = tau.shape[0]
+    rest = (jnp.full(n, v, dtype) for v in (1.0, 0.0, -10.0, 10.0))  # gain, offset, lo, hi
+    a = actuators.ActuatorParams(tau, jnp.zeros(n, jnp.int32), rate, *rest)
+    y0 = jnp.array([0.2, -1.0, 0.3, 2.0, 0.0, 7.0, 0.5, 1.0, 3.0, 0.1], dtype)
+    c = jnp.array([0.9, 0.0, 0.3 - 0.64, 1.9, 3.0, 6.0, 0.51, 1.2, 2.0, 0.4], dtype)
+    g = actuators.segment(actuators.lag_constants(a, dt), y0, c)
+    t1 = np.asarray(g.t1)
+    assert np.any(t1 == 0) and np.any((0 < t1) & (t1 < dt / 2)) and np.any((dt / 2 < t1) & (t1 < dt))
+    assert np.any(t1 > dt)
+    (y_0, yd_0), (y_h, yd_h), (y_1, yd_1), y_p = actuators._stages(g, jnp.asarray(dt, dtype))
+    half, end = actuators.output(g, jnp.asarray(dt / 2, dtype)), actuators.output(g, jnp.asarray(dt, dtype))
+    want_p = actuators.output(g, jnp.zeros((), dtype))[0]
+    want_0 = 6.0 * actuators.integral(g, jnp.asarray(dt, dtype)) / dt - 4.0 * half[0] - end[0]
+    want_d0 = 6.0 * (end[0] - want_p) / dt - 4.0 * half[1] - end[1]
+    scale = np.abs(np.asarray(c - y0)) + np.abs(np.asarray(y0))
+    for got, want, rate_scale in ((y_h, half[0], 1), (yd_h, half[1], 1 / dt), (y_1, end[0], 1), (yd_1, end[1], 1 / dt),
+                                  (y_p, want_p, 1), (y_0, want_0, 1), (yd_0, want_d0, 1 / dt)):
+        np.testing.assert_allclose(got, want, rtol=rtol, atol=float(rtol * scale.max() * rate_scale))
 
 
 def _tilt_m3(dt, pert, duration=5.0, quantity="rms_att_deg", kappa=1.0):
