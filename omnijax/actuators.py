@@ -69,11 +69,12 @@ class Lag(NamedTuple):
 def lag_constants(a: ActuatorParams, dt) -> Lag:
     """The ``Lag`` of ``a`` for plant steps of dt (s)."""
     limited, lagged = jnp.isfinite(a.rate), a.tau > 0
-    tau = jnp.where(lagged, a.tau, 0.0)
-    inv_tau = jnp.where(lagged, 1.0 / jnp.where(lagged, a.tau, 1.0), 0.0)
-    r = jnp.where(limited, a.rate, 0.0)
-    return Lag(r, jnp.where(limited, 1.0 / jnp.where(limited, a.rate, 1.0), 0.0),
-               jnp.where(limited, r * tau, jnp.inf), tau, inv_tau,
+
+    def where_on(on, x):  # (x, 1/x) where on, (0, 0) elsewhere
+        return jnp.where(on, x, 0.0), jnp.where(on, 1.0 / jnp.where(on, x, 1.0), 0.0)
+
+    (r, inv_r), (tau, inv_tau) = where_on(limited, a.rate), where_on(lagged, a.tau)
+    return Lag(r, inv_r, jnp.where(limited, r * tau, jnp.inf), tau, inv_tau,
                jnp.where(lagged, jnp.exp(-0.5 * dt * inv_tau), 0.0), lagged)
 
 
@@ -99,7 +100,7 @@ def segment(lag: Lag, y0, c) -> Segment:
     return Segment(y0, sg, gap, ramp, ramp * lag.inv_r, gap - ramp, lag)
 
 
-def _new_values(lag: Lag, y0, c) -> Segment:
+def _segment_values(lag: Lag, y0, c) -> Segment:
     """``segment`` without its inputs y0 and lag (None), so that a barrier returns no copies of them."""
     return segment(lag, y0, c)._replace(y0=None, lag=None)
 
@@ -148,8 +149,8 @@ def stages(a: ActuatorParams, lag: Lag, y0, c, dt):
 
 def _applied_stages(a: ActuatorParams, lag: Lag, y0, c, dt):
     # The segment's values, then the seven stage values, each kept: XLA:CPU would otherwise copy
-    # the chain into each of the nine outputs' fusions (measured: 1.07x on the step, every kind on).
-    g = fusion.kept(_new_values, lag, y0, c)._replace(y0=y0, lag=lag)
+    # the chain into each of the nine outputs' fusions (measured: 1.06x on the step, every kind on).
+    g = fusion.kept(_segment_values, lag, y0, c)._replace(y0=y0, lag=lag)
     (y_0, yd_0), (y_h, yd_h), (y_1, yd_1), y_p = fusion.kept(_stages, g, dt)
     (u0, ud0, s0), (uh, udh, sh), (u1, ud1, s1) = (applied(a, y, yd) for y, yd in
                                                    ((y_0, yd_0), (y_h, yd_h), (y_1, yd_1)))

@@ -190,8 +190,8 @@ def actuator_stage(a: actuators.ActuatorParams, a_ch: tuple, lag, s: actuators.A
     ``dynamics`` False (static: the cell has no lag and no rate limit,
     ``perturbations.actuator_dynamics``): the lag is the identity, so the delayed command itself is
     held over the step with zero rate, one scalar per channel (``a_ch`` is ``a`` per channel,
-    ``actuators.channels``; ``lag`` None); the full solution gives the same values to round-off, at
-    about a third of the step's cost."""
+    ``actuators.channels``; ``lag`` None, and ``a_ch`` None with dynamics); the full solution gives
+    the same values to round-off, at about a third of the step's cost."""
     buf, target = actuators.delayed(a, s, u_cmd)
     if not dynamics:
         u, u_dot, sat = zip(*(actuators.applied(ai, c, jnp.zeros_like(c))
@@ -263,8 +263,8 @@ class Lane(NamedTuple):
     draw: perturbations.Draw
     model: control.ControlModel  # the controller's nominal model, with the kappa-scaled gains
     Gb_true: tuple  # the true plant's G_b (6, nv) as nested tuples of scalars (row, column)
-    act: tuple  # draw.act per channel (``actuators.channels``)
-    lag: actuators.Lag | None  # the lag's constants over a plant step (``actuators.lag_constants``; None: no lag)
+    act: tuple | None  # draw.act per channel (``actuators.channels``), for the held actuators (None: a lag)
+    lag: actuators.Lag | None  # the lag's constants over a plant step (``actuators.lag_constants``; None: held)
     limit: jnp.ndarray  # (len(metrics.DECIDABLE),) the draw stops once a lower bound exceeds this (inf: never)
 
 
@@ -295,8 +295,10 @@ def prepare(sim: Sim, cell: CellInputs, kappa, key, quantiles=None, bounds=None)
     bounds = jnp.full(len(metrics.DECIDABLE), jnp.inf, f) if bounds is None else jnp.asarray(bounds, f)
     Gb = configs.G_b(cfg, draw.plant)
     Gb = tuple(tuple(Gb[i, j] for j in range(nu)) for i in range(6))
+    # The actuators' constants for the path the cell takes (``actuator_stage``): the lag's, or per channel.
     lag = actuators.lag_constants(draw.act, jnp.asarray(sim.dt, f)) if sim.actuator_dynamics else None
-    lane = Lane(draw, model, Gb, actuators.channels(draw.act), lag, bounds + DECIDE_MARGIN * jnp.abs(bounds))
+    act_ch = None if sim.actuator_dynamics else actuators.channels(draw.act)
+    lane = Lane(draw, model, Gb, act_ch, lag, bounds + DECIDE_MARGIN * jnp.abs(bounds))
     return lane, carry, sampled
 
 

@@ -30,6 +30,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jax.scipy.linalg import block_diag
 
 FT = 0.3048  # m per ft
 KNOT = 1852.0 / 3600.0  # m/s per knot
@@ -131,16 +132,9 @@ def make_filter(w20, altitude, airspeed, dt, dtype=jnp.float32) -> DrydenFilter:
     z = jnp.zeros((), dtype)
     C = jnp.stack([jnp.stack([s_u, z, z, z, z]), jnp.stack([z, 0.5 * s_v, 0.5 * SQRT3 * s_v, z, z]),
                    jnp.stack([z, z, z, 0.5 * s_w, 0.5 * SQRT3 * s_w])])
-    return DrydenFilter(_block_diagonal(phi_u, A_v, A_w), _block_diagonal(g_u, G_v, G_w), C,
+    # block_diag pads and concatenates: no scatters into zeros
+    return DrydenFilter(block_diag(phi_u.reshape(1, 1), A_v, A_w), block_diag(g_u.reshape(1, 1), G_v, G_w), C,
                         jnp.stack([s_u, s_v, s_w]), jnp.stack([L_u, L_v, L_w]), V, dt)
-
-
-def _block_diagonal(u, v, w):
-    """(5, 5): the scalar u and the 2x2 blocks v and w on the diagonal, stacked (no scatters)."""
-    z = jnp.zeros_like(u)
-    return jnp.stack([jnp.stack([u, z, z, z, z]),
-                      jnp.stack([z, v[0, 0], v[0, 1], z, z]), jnp.stack([z, v[1, 0], v[1, 1], z, z]),
-                      jnp.stack([z, z, z, w[0, 0], w[0, 1]]), jnp.stack([z, z, z, w[1, 0], w[1, 1]])])
 
 
 def step(filt: DrydenFilter, z, xi):
