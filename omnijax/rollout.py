@@ -318,7 +318,9 @@ def control_step(sim: Sim, cell: CellInputs, lane: Lane, c: Carry, k):
 
     t = k.astype(f) * dt_c
     ref = fusion.kept(trajectories.reference, cell.traj, t)  # shared by the draws: once per step, not per lane
-    alive = c.status == metrics.OK
+    # A step past the flight (the last block's tail, ``run_block``) is one in which no draw is
+    # alive: the carry is kept as it was, by the same select that freezes a failed draw.
+    alive = (c.status == metrics.OK) & (k < sim.n_steps)
     e_p, e_o = errors_stage(c.x, ref[0], sim.attitude)
     in_win = (k >= sim.eval_start) & alive
     out_band = (e_p > crit.settle_pos) | (e_o > crit.settle_att)
@@ -344,16 +346,10 @@ def blocks(sim: Sim):
 
 
 def run_block(sim: Sim, cell: CellInputs, lane: Lane, c: Carry, b):
-    """Control steps of block b: (Carry, series); steps past the flight (the last block's tail) change nothing."""
+    """Control steps of block b: (Carry, series); steps past the flight (the last block's tail)
+    change nothing (``control_step``: no draw is alive in them)."""
     block, _ = blocks(sim)
-
-    def step(c, k):
-        nxt, series = control_step(sim, cell, lane, c, k)
-        if sim.n_steps % block:
-            nxt = jax.tree.map(lambda a, b: jnp.where(k < sim.n_steps, a, b), nxt, c)
-        return nxt, series
-
-    return jax.lax.scan(step, c, b * block + jnp.arange(block))
+    return jax.lax.scan(lambda c, k: control_step(sim, cell, lane, c, k), c, b * block + jnp.arange(block))
 
 
 def eval_window(sim: Sim) -> float:

@@ -21,7 +21,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from omnijax import bisect, engine, metrics, perturbations, rollout, runner
+from omnijax import bisect, compiled, engine, metrics, perturbations, rollout, runner
 
 # bldc_error draws differ (random signs and sizes); at kappa = 1 most diverge, at 30 some pass.
 CELL = dict(config="hedral", controller="smc", maneuver="m3", params={}, gains={}, seed=0,
@@ -69,6 +69,31 @@ def test_decided_draws_stop_and_pass_flags_do_not_change():
         assert_same(es, ref, where=ok)  # a passing draw is never stopped: every column is the full run's
         stopped += int(np.sum(es["status"] != ref["status"]))  # stopped on the criterion before failing
     assert stopped > 0, "no draw was stopped on the criterion: the test does not exercise early stopping"
+
+
+def test_the_last_blocks_tail_changes_nothing(monkeypatch):
+    """A flight that is not a whole number of blocks: the steps past its end (the last block's
+    tail) keep every draw's carry as it was (``rollout.control_step``: no draw is alive in them).
+    Reference: the same flight in blocks that divide it (no tail), with early stopping and
+    without; draws that fly to the end (kappa 5) and draws that fail (kappa 1: the bldc_error
+    draws diverge) both checked."""
+    sim, inputs = engine.build({**CELL, "sim": {**CELL["sim"], "duration": 1.2, "eval_start": 0.2}})
+    assert sim.n_steps == 600 and sim.n_steps % rollout.BLOCK_STEPS  # 2 blocks of 250, then 100 of 250
+    statuses, blocks = set(), (rollout.BLOCK_STEPS, 200)
+    for kappa in (1.0, 5.0):
+        rows = {}
+        for block in blocks:
+            monkeypatch.setattr(rollout, "BLOCK_STEPS", block)
+            compiled.clear()  # the block length is read when the rollout is traced
+            for early in (True, False):
+                rows[block, early] = runner.run_draws(sim._replace(early_stop=early), inputs, 0, np.arange(N),
+                                                      kappa=kappa, chunk=N)
+        ref = rows[200, False]
+        statuses |= set(ref["status"].tolist())
+        for r in rows.values():
+            assert_same(r, ref)
+    assert metrics.OK in statuses and len(statuses) > 1, "the tail of a flying and of a failed draw both checked"
+    compiled.clear()  # no program of another block length is left for later tests
 
 
 def test_a_compacted_batch_gives_every_draw_the_rows_it_has_alone():
