@@ -78,22 +78,25 @@ def test_the_last_blocks_tail_changes_nothing(monkeypatch):
     without; draws that fly to the end (kappa 5) and draws that fail (kappa 1: the bldc_error
     draws diverge) both checked."""
     sim, inputs = engine.build({**CELL, "sim": {**CELL["sim"], "duration": 1.2, "eval_start": 0.2}})
-    assert sim.n_steps == 600 and sim.n_steps % rollout.BLOCK_STEPS  # 2 blocks of 250, then 100 of 250
+    # blocks of 250: two, then a third of 100 steps of flight and a tail of 150; blocks of 200: no tail
+    assert sim.n_steps == 600 and sim.n_steps % rollout.BLOCK_STEPS
     statuses, blocks = set(), (rollout.BLOCK_STEPS, 200)
-    for kappa in (1.0, 5.0):
-        rows = {}
-        for block in blocks:
-            monkeypatch.setattr(rollout, "BLOCK_STEPS", block)
-            compiled.clear()  # the block length is read when the rollout is traced
-            for early in (True, False):
-                rows[block, early] = runner.run_draws(sim._replace(early_stop=early), inputs, 0, np.arange(N),
-                                                      kappa=kappa, chunk=N)
-        ref = rows[200, False]
-        statuses |= set(ref["status"].tolist())
-        for r in rows.values():
-            assert_same(r, ref)
+    try:
+        for kappa in (1.0, 5.0):
+            rows = {}
+            for block in blocks:
+                monkeypatch.setattr(rollout, "BLOCK_STEPS", block)
+                compiled.clear()  # the block length is read when the rollout is traced
+                for early in (True, False):
+                    rows[block, early] = runner.run_draws(sim._replace(early_stop=early), inputs, 0, np.arange(N),
+                                                          kappa=kappa, chunk=N)
+            ref = rows[200, False]
+            statuses |= set(ref["status"].tolist())
+            for r in rows.values():
+                assert_same(r, ref)
+    finally:
+        compiled.clear()  # no program of another block length is left for later tests, pass or fail
     assert metrics.OK in statuses and len(statuses) > 1, "the tail of a flying and of a failed draw both checked"
-    compiled.clear()  # no program of another block length is left for later tests
 
 
 def test_a_compacted_batch_gives_every_draw_the_rows_it_has_alone():
