@@ -190,14 +190,24 @@ def step_body(sim, cell, batch: int):
     return inner[0].params["jaxpr"], fn, (jnp.ones(batch, cell.nominal.m.dtype), keys)
 
 
-def cost_per_step(unc: str = "none", batch: int = 64, hlo_path: str | None = None) -> dict:
-    """flops / transcendentals / bytes per draw-step (XLA cost analysis of one loop body)."""
+def compiled_step(unc: str = "none", batch: int = 64):
+    """(the compiled body of one control step of ``batch`` draws, the vmapped rollout, its arguments)."""
     from jax.extend import core as jcore
 
     sim, cell = make(batch, unc, duration=10 * DT)
     body, fn, fargs = step_body(sim, cell, batch)
     avals = [jax.ShapeDtypeStruct(a.shape, a.dtype) for a in body.in_avals]
-    comp = jax.jit(jcore.jaxpr_as_fun(body)).lower(*avals).compile()
+    return jax.jit(jcore.jaxpr_as_fun(body)).lower(*avals).compile(), fn, fargs
+
+
+def step_hlo(unc: str = "none", batch: int = 64) -> str:
+    """The optimized HLO text of one control step of ``batch`` draws (``hlo_profile.py``)."""
+    return compiled_step(unc, batch)[0].as_text()
+
+
+def cost_per_step(unc: str = "none", batch: int = 64, hlo_path: str | None = None) -> dict:
+    """flops / transcendentals / bytes per draw-step (XLA cost analysis of one loop body)."""
+    comp, fn, fargs = compiled_step(unc, batch)
     step = {k: v / batch for k, v in _cost(comp).items()}
     total = {k: v / batch for k, v in _cost(jax.jit(fn).lower(*fargs).compile()).items()}
     text = comp.as_text()

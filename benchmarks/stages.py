@@ -48,7 +48,7 @@ def one(config: str, batch: int, ablate: str) -> dict:
         rollout.plant_metrics_stage = lambda cfg, acc, st, dt: acc
         rollout.control_metrics_stage = lambda acc, *args: acc
     elif ablate == "failure":
-        rollout.failure_stage = lambda crit, x_before, x, pose, u, alive, status, attitude=None: status
+        rollout.failure_stage = lambda crit, singular_before, x, pose, u, alive, status, attitude=None: status
     sim = setup.make_sim(config, "smc", 0.25, eval_start=0.0, actuator_dynamics=ablate != "shortcut")
     cell = setup.make_inputs(sim, "m3")
     keys = jax.vmap(lambda i: perturbations.draw_key(0, i))(jnp.arange(batch, dtype=jnp.uint32))

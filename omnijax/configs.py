@@ -10,6 +10,7 @@ u = [omega_1..N, beta_1..N(, gamma_1..N)], rad/s and rad: the paper's four have 
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import jax.numpy as jnp
@@ -221,6 +222,30 @@ def G_b(cfg: Configuration, p: Params):
     drag = jnp.asarray(cfg.drag, P.dtype)[:, None, None] * P
     moment = p.k_f * rx.sum(axis=0) + p.k_m * drag.sum(axis=0)
     return jnp.concatenate([force, moment], axis=0)
+
+
+@functools.cache
+def G_b_pattern(cfg: Configuration) -> tuple:
+    """(6, nv) nested tuples of bools: where ``G_b`` can be nonzero, for any parameters. Each of its
+    terms is a parameter times a constant matrix: k_f sum P_n (forces), and for the moments
+    k_f l sum [arms_n, 0]x P_n, k_f e sum [e_z]x P_n and k_m sum drag_n P_n; an entry that is zero in
+    all of them is zero for every draw (for Hedral 24 of the 48)."""
+    P, z = cfg.P, np.zeros((3, cfg.nv))
+    arms = [np.array([a[0], a[1], 0.0]) for a in cfg.arms]
+    cross = lambda r, M: np.cross(r, M.T).T  # noqa: E731  r x each column of M (3, nv)
+    terms = (np.concatenate([P.sum(axis=0), z]),
+             np.concatenate([z, sum(cross(arms[n], P[n]) for n in range(cfg.n_rotors))]),
+             np.concatenate([z, sum(cross(np.array([0.0, 0.0, 1.0]), P[n]) for n in range(cfg.n_rotors))]),
+             np.concatenate([z, sum(cfg.drag[n] * P[n] for n in range(cfg.n_rotors))]))
+    nonzero = np.any([np.abs(t) > 1e-12 for t in terms], axis=0)
+    return tuple(tuple(bool(b) for b in row) for row in nonzero)
+
+
+def G_b_entries(cfg: Configuration, p: Params) -> tuple:
+    """``G_b`` as nested tuples (row, column) of scalars, None where it is zero for every draw
+    (``G_b_pattern``): the wrench G_b v then skips them (``plant.actuation``)."""
+    Gb = G_b(cfg, p)
+    return tuple(tuple(Gb[i, j] if nz else None for j, nz in enumerate(row)) for i, row in enumerate(G_b_pattern(cfg)))
 
 
 def wrench(cfg: Configuration, p: Params, u):

@@ -13,6 +13,7 @@ Error (``tests/test_elementary.py``, against float64 NumPy): sin and cos within 
 In float64 they are ``jnp``'s own, as the 1e-12 agreement with ``benchmarks/numpy_reference.py``
 was measured with; the choice is made when tracing, from the dtype.
 """
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -50,6 +51,19 @@ def sincos(x):
     sin = jnp.where(q >= 2, -sin, sin)
     cos = jnp.where((q == 1) | (q == 2), -cos, cos)
     return sin, cos
+
+
+def expi(x):
+    """e^{ix} = cos x + i sin x (``sincos``) as one complex value: what a ``fusion.kept`` region
+    returns for an angle whose sine and cosine are both read, so that XLA's one fusion per kept
+    value evaluates the polynomials once for both (``frames.trig``, ``plant.servo_trig``)."""
+    s, c = sincos(x)
+    return jax.lax.complex(c, s)
+
+
+def parts(z):
+    """(cos x, sin x) of z = ``expi(x)``."""
+    return jnp.real(z), jnp.imag(z)
 
 
 def sin(x):

@@ -43,14 +43,18 @@ class Trig(NamedTuple):
 
 
 def _trig(o):
-    (sf, cf), (st, ct), (sp, cp) = (elementary.sincos(o[i]) for i in range(3))
-    return Trig(cf, sf, ct, st, cp, sp, 1.0 / ct)
+    return tuple(elementary.expi(o[i]) for i in range(3))
 
 
 def trig(o) -> Trig:
     """``Trig`` of the Euler angles o ((3,) or three components), kept (``fusion.kept``): computed once, however many
-    matrices read it. A ``Trig`` is returned as it is."""
-    return o if isinstance(o, Trig) else fusion.kept(_trig, o)
+    matrices read it. A ``Trig`` is returned as it is. The kept values are e^{i phi}, e^{i theta}, e^{i psi}
+    (``elementary.expi``): a kept region is one fusion per value, and one complex value per angle is one
+    evaluation of its polynomials, where separate sines and cosines were two or three."""
+    if isinstance(o, Trig):
+        return o
+    (cf, sf), (ct, st), (cp, sp) = (elementary.parts(e) for e in fusion.kept(_trig, o))
+    return Trig(cf, sf, ct, st, cp, sp, 1.0 / ct)
 
 
 # Each matrix below has two forms: ``*_rows`` gives its entries as a tuple of rows of scalars (one

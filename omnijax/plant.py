@@ -23,19 +23,26 @@ def _unit_axes(cfg, u, u_dot):
     n = cfg.n_rotors
     if cfg.n_servos == 0:
         return jnp.ones(n, jnp.result_type(u[0])), jnp.zeros(n, jnp.result_type(u[0]))
-    return fusion.kept(lambda u, u_dot: _servo_axes(cfg, u, u_dot), tuple(u[i] for i in range(cfg.nv)),
-                       None if u_dot is None else tuple(u_dot[i] for i in range(cfg.nv)))
+    return _servo_axes(cfg, servo_trig(cfg, u), u_dot)
 
 
-def _servo_axes(cfg, u, u_dot):
-    """(unit, rate) of ``_unit_axes``, as lists; rate None when u_dot is None."""
+def servo_trig(cfg, u):
+    """(sin, cos) of each servo angle of u (nv,) or nv scalars, kept (``fusion.kept``): one
+    ``elementary.expi`` per angle, computed once however many products read it."""
     n = cfg.n_rotors
-    sb, cb = zip(*(elementary.sincos(u[n + k]) for k in range(n)))
+    e = fusion.kept(lambda a: tuple(elementary.expi(x) for x in a), tuple(u[i] for i in range(n, cfg.nv)))
+    return tuple(elementary.parts(z)[::-1] for z in e)
+
+
+def _servo_axes(cfg, trig, u_dot):
+    """(unit, rate) of ``_unit_axes``, as lists, from ``servo_trig``; rate None when u_dot is None."""
+    n = cfg.n_rotors
+    sb, cb = zip(*trig[:n])
     bd = None if u_dot is None else [u_dot[n + k] for k in range(n)]
     if cfg.nv == 2 * n:
         unit = [*sb, *cb]
         return unit, None if bd is None else [*(c * d for c, d in zip(cb, bd)), *(-s * d for s, d in zip(sb, bd))]
-    sg, cg = zip(*(elementary.sincos(u[2 * n + k]) for k in range(n)))
+    sg, cg = zip(*trig[n:])
     unit = [*sb, *(c * s for c, s in zip(cb, sg)), *(c * g for c, g in zip(cb, cg))]
     if bd is None:
         return unit, None
@@ -49,7 +56,8 @@ def actuation(cfg, p: Params, Gb, u, u_dot):
     """What the actuators do to the body at one instant, independent of the body's state:
     (wrench G_b v(u), rotor momentum h, its rate dh/dt), body axes, as components (6, 3 and 3
     scalars: (B,) arrays under vmap). ``u``, ``u_dot``: (nv,) arrays or nv scalars each; ``Gb``:
-    (6, nv), indexed Gb[i][j] (an array or nested tuples).
+    (6, nv), indexed Gb[i][j] (an array, or nested tuples with None where G_b is zero for every
+    draw: ``configs.G_b_entries``).
 
     h = sum_n J_r s_n omega_n a_n, dh/dt = sum_n J_r s_n (omega_n' a_n + omega_n a_n'), with a_n the
     rotor axis (``configs.rotor_axes``) and s_n its spin sign; one sin/cos per servo angle."""
@@ -58,35 +66,46 @@ def actuation(cfg, p: Params, Gb, u, u_dot):
     om, om_d = [u[k] for k in range(n)], [u_dot[k] for k in range(n)]
     w2 = [o * o for o in om] * (cfg.nv // n)
     v = [w2[j] * unit[j] for j in range(cfg.nv)]
-    wrench = tuple(sum(Gb[i][j] * v[j] for j in range(cfg.nv)) for i in range(6))
+    wrench = tuple(_dot(Gb[i], v) for i in range(6))
     axes, axes_dot = _select(cfg, unit), _select(cfg, unit_rate)
     s = cfg.spin
     h = tuple(p.J_r * c for c in _rotor_sum([s[k] * om[k] for k in range(n)], axes))
-    h_dot = tuple(p.J_r * sum((s[k] * om_d[k]) * axes[k][c] + (s[k] * om[k]) * axes_dot[k][c] for k in range(n))
-                  for c in range(3))
+    h_dot = tuple(p.J_r * _sum([_dot((axes[k][c], axes_dot[k][c]), (s[k] * om_d[k], s[k] * om[k])) for k in range(n)
+                                if axes[k][c] is not None], om[0]) for c in range(3))
     return wrench, h, h_dot
+
+
+def _sum(terms, like):
+    """The sum of ``terms`` in order; zeros like ``like`` when there are none."""
+    return sum(terms[1:], terms[0]) if terms else jnp.zeros_like(like)
+
+
+def _dot(coeffs, v):
+    """sum_j coeffs_j v_j, skipping the coefficients that are None (zero for every draw: the
+    entries of ``configs.G_b_entries``, the axis components of ``_select``)."""
+    return _sum([g * x for g, x in zip(coeffs, v) if g is not None], v[0])
 
 
 def _select(cfg, vec):
     """The rotor axes' components that ``cfg.P`` takes from ``vec`` (nv,), P[n] vec by static
-    indexing (no batched dot in the hot path): one tuple of three scalars per rotor; for fixed
-    rotors, the constant axes times vec_n."""
+    indexing (no batched dot in the hot path): one tuple of three scalars per rotor, None where
+    the component is zero for every input; for fixed rotors, the constant axes times vec_n."""
     if cfg.axis_map is None:
-        return tuple(tuple(float(a) * vec[n] for a in axis) for n, axis in enumerate(cfg.fixed_axes))
-    z = jnp.zeros((), jnp.result_type(vec[0]))
-    return tuple(tuple((1.0 if i > 0 else -1.0) * vec[abs(i) - 1] if i else z for i in comps) for comps in cfg.axis_map)
+        return tuple(tuple(float(a) * vec[n] if a else None for a in axis) for n, axis in enumerate(cfg.fixed_axes))
+    return tuple(tuple((1.0 if i > 0 else -1.0) * vec[abs(i) - 1] if i else None for i in comps)
+                 for comps in cfg.axis_map)
 
 
 def _rotor_sum(weights, axes):
-    """sum_n weights_n a_n, three components."""
-    return tuple(sum(w * a[k] for w, a in zip(weights, axes)) for k in range(3))
+    """sum_n weights_n a_n, three components (``_select``'s None components skipped)."""
+    return tuple(_dot([a[k] for a in axes], weights) for k in range(3))
 
 
 def rotor_momentum3(cfg, p: Params, u):
     """``rotor_momentum`` as three components (u: (nv,) or nv scalars)."""
     n = cfg.n_rotors
     unit = (jnp.ones(n, jnp.result_type(u[0])) if cfg.n_servos == 0 else
-            fusion.kept(lambda u: _servo_axes(cfg, u, None)[0], tuple(u[i] for i in range(cfg.nv))))
+            _servo_axes(cfg, servo_trig(cfg, u), None)[0])
     return tuple(p.J_r * c for c in _rotor_sum([cfg.spin[k] * u[k] for k in range(n)], _select(cfg, unit)))
 
 

@@ -245,11 +245,13 @@ def plant_metrics_stage(cfg: Configuration, acc: metrics.Acc, st: Stages, dt) ->
                         sat_angle=acc.sat_angle + jnp.any(sat[cfg.servos]).astype(f), n_plant=acc.n_plant + 1)
 
 
-def failure_stage(crit: Criteria, x_before, x, pose, u_cmd, alive, status_before, attitude=D.ATTITUDE):
+def failure_stage(crit: Criteria, singular_before, x, pose, u_cmd, alive, status_before, attitude=D.ATTITUDE):
     """The status after a control step: singular attitude (either end of the step; Euler only),
-    non-finite, diverged, or ok; a draw that had already failed keeps its status."""
+    non-finite, diverged, or ok; a draw that had already failed keeps its status. ``singular_before``:
+    whether the state at the step's start is singular. Only the initial state can be (``Lane``):
+    a step that ends singular fails, and a failed draw keeps its last good state."""
     err_p, err_o = errors_stage(x, pose, attitude)
-    singular = A.singular(attitude, crit.min_cos_theta, x_before) | A.singular(attitude, crit.min_cos_theta, x)
+    singular = singular_before | A.singular(attitude, crit.min_cos_theta, x)
     finite = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(u_cmd))
     diverged = (err_p > crit.diverge_pos) | (err_o > crit.diverge_att)
     status = jnp.where(singular, metrics.SINGULAR, jnp.where(~finite, metrics.NONFINITE,
@@ -262,10 +264,11 @@ class Lane(NamedTuple):
 
     draw: perturbations.Draw
     model: control.ControlModel  # the controller's nominal model, with the kappa-scaled gains
-    Gb_true: tuple  # the true plant's G_b (6, nv) as nested tuples of scalars (row, column)
+    Gb_true: tuple  # the true plant's G_b (6, nv): ``configs.G_b_entries`` (None where zero for all draws)
     act: tuple | None  # draw.act per channel (``actuators.channels``), for the held actuators (None: a lag)
     lag: actuators.Lag | None  # the lag's constants over a plant step (``actuators.lag_constants``; None: held)
     limit: jnp.ndarray  # (len(metrics.DECIDABLE),) the draw stops once a lower bound exceeds this (inf: never)
+    singular0: jnp.ndarray  # bool: the initial state's attitude is singular (the draw fails at its first step)
 
 
 def prepare(sim: Sim, cell: CellInputs, kappa, key, quantiles=None, bounds=None):
@@ -293,12 +296,12 @@ def prepare(sim: Sim, cell: CellInputs, kappa, key, quantiles=None, bounds=None)
     carry = Carry(x0, ctrl.init(model), act0, u0, h_last0, jnp.bool_(False), metrics.acc_init(nu, f),
                   jnp.int32(metrics.OK), jnp.asarray(jnp.inf, f))
     bounds = jnp.full(len(metrics.DECIDABLE), jnp.inf, f) if bounds is None else jnp.asarray(bounds, f)
-    Gb = configs.G_b(cfg, draw.plant)
-    Gb = tuple(tuple(Gb[i, j] for j in range(nu)) for i in range(6))
+    Gb = configs.G_b_entries(cfg, draw.plant)
     # The actuators' constants for the path the cell takes (``actuator_stage``): the lag's, or per channel.
     lag = actuators.lag_constants(draw.act, jnp.asarray(sim.dt, f)) if sim.actuator_dynamics else None
     act_ch = None if sim.actuator_dynamics else actuators.channels(draw.act)
-    lane = Lane(draw, model, Gb, act_ch, lag, bounds + DECIDE_MARGIN * jnp.abs(bounds))
+    lane = Lane(draw, model, Gb, act_ch, lag, bounds + DECIDE_MARGIN * jnp.abs(bounds),
+                A.singular(sim.attitude, cell.crit.min_cos_theta, x0))
     return lane, carry, sampled
 
 
@@ -330,7 +333,7 @@ def control_step(sim: Sim, cell: CellInputs, lane: Lane, c: Carry, k):
     (x, act, acc, _, h_last, sat), u_app = jax.lax.scan(
         plant_step, (c.x, c.act, acc, u_cmd, c.h_last, jnp.bool_(False)), k * sim.n_sub + jnp.arange(sim.n_sub))
     # A failed draw keeps its last good state and metrics.
-    status = failure_stage(crit, c.x, x, ref[0], u_cmd, alive, c.status, sim.attitude)
+    status = failure_stage(crit, lane.singular0 & (k == 0), x, ref[0], u_cmd, alive, c.status, sim.attitude)
     keep = alive & (status == metrics.OK)
     new = (x, cstate, act, u_cmd, h_last, sat, acc)
     kept = jax.tree.map(lambda a, b: jnp.where(keep, a, b), new, tuple(c[:7]))

@@ -122,3 +122,38 @@ def test_compare_reference_tiny(tmp_path):
 
 def test_run_all_script_parses():
     subprocess.run(["bash", "-n", str(BENCH / "run_all.sh")], check=True)
+
+
+def test_hlo_profile_counts_what_the_step_runs():
+    """hlo_profile.py on core.py's float32 step with every kind on (Hedral, a lag on every channel):
+    its total is XLA's flop count of the same step, and each sine-cosine pair is evaluated once
+    per angle and use: 3 Euler angles in each of 5 trig evaluations (the controller's inverse
+    dynamics, the exchange with the first RK4 stage, three more stages), 4 servo angles in each of
+    the 3 actuations (the stage values u_0, u_h, u_1) and at u(0+), cos theta in the failure check.
+    One round-to-nearest per evaluation of one lane (``elementary.sincos``: (batch,) arrays; the
+    reference's, shared by the batch, has another shape). Before the sines and cosines were packed
+    (``elementary.expi``), XLA evaluated each in two fusions: 64."""
+    core, prof = _load("core"), _load("hlo_profile")
+    batch = 16
+    comp = core.compiled_step("all", batch)[0]
+    p = prof.profile(comp.as_text(), batch)
+    flops = core._cost(comp)["flops"] / batch
+    assert abs(p["total"] - flops) < 0.02 * flops, (p["total"], flops)
+    mod = prof.Module(comp.as_text())
+    rounds = sum(1 for line, op, shape, root in mod.executed()
+                 if op == "round-nearest-even" and not root and shape.startswith(f"f32[{batch}]")
+                 and prof._where(mod.chain(line), "function") == "elementary.py:sincos")
+    assert rounds == 5 * 3 + 3 * 4 + 4 + 1, rounds
+    assert p["fusions"] and p["opcodes"]["multiply"] > 1000
+
+
+def test_pair_bench_tiny(tmp_path):
+    """pair.py end to end: this checkout against HEAD's omnijax/ in one process, 2 draws, 5 steps."""
+    out = tmp_path / "pair.json"
+    subprocess.run([sys.executable, str(BENCH / "pair.py"), "--before", "HEAD", "--uncertainties", "none",
+                    "--batch", "2", "--steps", "5", "--rounds", "2", "--json", str(out)], check=True,
+                   cwd=tmp_path, timeout=600, capture_output=True)
+    (rec,) = json.loads(out.read_text())
+    assert rec["before_rev"] == "HEAD" and len(rec["ratios"]) == 2 and all(r > 0 for r in rec["ratios"])
+    for side in ("after", "before"):
+        assert rec[side]["best"] >= rec[side]["median"] > 0 and rec[side]["n_ok"] == 2

@@ -171,6 +171,7 @@ def test_singular_attitude_is_a_status():
         assert np.all(np.isnan(res[k])), k
     for k in ("rms_pos_flown", "npcf_flown", "flown_time", "fail_time"):  # what it flew: finite, not NaN
         assert np.all(np.isfinite(res[k])), k
+    np.testing.assert_allclose(res["fail_time"], sim.dt_c)  # it fails at its first control step
 
 
 @pytest.mark.skipif(not os.path.exists("/proc/self/maps"), reason="counts Linux memory maps")
@@ -237,3 +238,28 @@ def test_runner_batch_per_backend():
         platform = "gpu"
 
     assert runner.batch_size([Device()]) is None
+
+
+@pytest.mark.parametrize("name", sorted(configs.CONFIGS))
+def test_G_b_pattern_holds_every_nonzero_entry(name):
+    """configs.G_b_pattern, built from the configuration's constant matrices, against G_b itself at
+    random parameters (l, e of either sign, k_f, k_m): off the pattern G_b is zero to round-off (the
+    hexarotor's 60-degree arms cancel to 1e-22 there), on it nonzero; G_b_entries is G_b with None
+    off the pattern, and plant.actuation gives the same wrench from either."""
+    cfg = configs.get_config(name)
+    pattern = np.array(configs.G_b_pattern(cfg))
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        p = default_params(F64)._replace(**{k: jnp.asarray(v, F64) for k, v in dict(
+            l=rng.uniform(0.1, 1.0), e=rng.uniform(-0.2, 0.2), k_f=rng.uniform(1e-6, 1e-5),
+            k_m=rng.uniform(1e-7, 1e-6)).items()})
+        G = np.asarray(configs.G_b(cfg, p))
+        assert np.all(np.abs(G[~pattern]) <= 1e-15 * np.abs(G).max()) and np.all(G[pattern] != 0)
+        entries = configs.G_b_entries(cfg, p)
+        assert all((e is None) == (not nz) for row, prow in zip(entries, pattern) for e, nz in zip(row, prow))
+        u = jnp.asarray(np.concatenate([rng.uniform(300, 900, cfg.n_rotors), rng.uniform(-1, 1, cfg.n_servos)]))
+        u_dot = jnp.asarray(rng.normal(size=cfg.nv))
+        full = plant.actuation(cfg, p, configs.G_b(cfg, p), u, u_dot)
+        skipped = plant.actuation(cfg, p, entries, u, u_dot)
+        np.testing.assert_allclose(np.stack(skipped[0]), np.stack(full[0]), rtol=1e-14, atol=1e-14)
+        np.testing.assert_allclose(np.asarray(configs.wrench(cfg, p, u)), np.stack(skipped[0]), rtol=1e-12, atol=1e-12)

@@ -20,11 +20,14 @@ def _count(hlo: str, op: str) -> int:
 
 def test_kept_is_a_plain_call_outside_a_barrier_and_the_same_value_inside():
     o = jnp.array([0.3, -0.2, 1.1])
+    direct = frames._trig(o)
     plain = fusion.kept(frames._trig, o)
-    assert isinstance(plain, frames.Trig)
+    assert isinstance(plain, tuple) and all(np.array_equal(a, b) for a, b in zip(plain, direct))
+    outside = frames.trig(o)
+    assert isinstance(outside, frames.Trig)
     for pred in (True, False):  # both branches are the function: the predicate changes nothing
         inside = jax.jit(lambda o, p: _with_barrier(p, lambda: frames.trig(o)))(o, pred)
-        np.testing.assert_array_equal(np.asarray(inside), np.asarray(plain))
+        np.testing.assert_array_equal(np.asarray(inside), np.asarray(outside))
     assert jnp.allclose(frames.R_O(o), frames.Rx(o[0]) @ frames.Ry(o[1]) @ frames.Rz(o[2]))
 
 
