@@ -229,7 +229,7 @@ def G_b_pattern(cfg: Configuration) -> tuple:
     """(6, nv) nested tuples of bools: where ``G_b`` can be nonzero, for any parameters. Each of its
     terms is a parameter times a constant matrix: k_f sum P_n (forces), and for the moments
     k_f l sum [arms_n, 0]x P_n, k_f e sum [e_z]x P_n and k_m sum drag_n P_n; an entry that is zero in
-    all of them is zero for every draw (for Hedral 24 of the 48)."""
+    all of them is zero for every draw (Hedral: 24 of its 48 entries)."""
     P, z = cfg.P, np.zeros((3, cfg.nv))
     arms = [np.array([a[0], a[1], 0.0]) for a in cfg.arms]
     cross = lambda r, M: np.cross(r, M.T).T  # noqa: E731  r x each column of M (3, nv)

@@ -147,6 +147,7 @@ def test_hlo_profile_counts_what_the_step_runs():
     assert p["fusions"] and p["opcodes"]["multiply"] > 1000
 
 
+@pytest.mark.skipif(not (BENCH.parent / ".git").exists(), reason="pair.py extracts a revision with git archive")
 def test_pair_bench_tiny(tmp_path):
     """pair.py end to end: this checkout against HEAD's omnijax/ in one process, 2 draws, 5 steps."""
     out = tmp_path / "pair.json"
