@@ -41,6 +41,7 @@ import os
 os.environ.setdefault("XLA_FLAGS", f"--xla_force_host_platform_device_count={os.cpu_count() or 1}")
 
 import argparse  # noqa: E402
+import importlib  # noqa: E402
 import json  # noqa: E402
 import platform  # noqa: E402
 import re  # noqa: E402
@@ -56,11 +57,9 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from omnijax import (  # noqa: E402
-    metrics,
     perturbations,
     rollout as R,
     runner,
-    setup,
 )
 
 # configs.rank() builds float64 params without x64 enabled: harmless here (rank check only).
@@ -81,26 +80,36 @@ def rate_prior(batch: int) -> float:
     return min(1.5e5 * batch, 3e6 * max(1, (os.cpu_count() or 1)) / 2)
 
 
-def specs(unc: str) -> list:
-    return [] if unc == "none" else list(perturbations.NAMES)
+def _modules(package: str):
+    """(perturbations, setup, metrics) of ``package``: omnijax, or another version of it loaded
+    beside it (``pair.py``)."""
+    return tuple(importlib.import_module(f"{package}.{m}") for m in ("perturbations", "setup", "metrics"))
 
 
-def make(batch: int, unc: str, duration: float, dtype=jnp.float32, record=False):
+def specs(unc: str, package: str = "omnijax") -> list:
+    return [] if unc == "none" else list(_modules(package)[0].NAMES)
+
+
+def make(batch: int, unc: str, duration: float, dtype=jnp.float32, record=False, package: str = "omnijax"):
     """Sim and cell of the workload; every draw flies the whole flight (``early_stop=False``): the
     figure is the cost of a step, not shortened by draws that diverged (all of batch 1 "all").
     The program is the one a sweep's cell with these kinds compiles (``engine.build``): "none"
-    has no actuator lag, so its actuators pass the command through (``Sim.actuator_dynamics``)."""
-    sim = setup.make_sim("hedral", "smc", duration=duration, dt=DT, control_dt=DT, eval_start=0.0,
-                         max_delay=perturbations.max_delay_steps(specs(unc), DT), record=record,
-                         actuator_dynamics=perturbations.actuator_dynamics(specs(unc)))._replace(early_stop=False)
-    cell = setup.make_inputs(sim, "m3", perturbations_spec=specs(unc), dtype=dtype)
+    has no actuator lag, so its actuators pass the command through (``Sim.actuator_dynamics``).
+    ``package``: whose omnijax builds them (``_modules``)."""
+    pert, stp, _ = _modules(package)
+    kinds = specs(unc, package)
+    sim = stp.make_sim("hedral", "smc", duration=duration, dt=DT, control_dt=DT, eval_start=0.0,
+                       max_delay=pert.max_delay_steps(kinds, DT), record=record,
+                       actuator_dynamics=pert.actuator_dynamics(kinds))._replace(early_stop=False)
+    cell = stp.make_inputs(sim, "m3", perturbations_spec=kinds, dtype=dtype)
     return sim, cell
 
 
-def chunk_args(cell, batch: int, seed: int = 0):
+def chunk_args(cell, batch: int, seed: int = 0, package: str = "omnijax"):
+    pert, _, met = _modules(package)
     f = cell.nominal.m.dtype
-    quantiles = jnp.full((batch, len(perturbations.NAMES)), jnp.nan, f)  # NaN: magnitudes drawn at random
-    bounds = jnp.full((batch, len(metrics.DECIDABLE)), jnp.inf, f)  # no early stop on a criterion
+    quantiles = jnp.full((batch, len(pert.NAMES)), jnp.nan, f)  # NaN: magnitudes drawn at random
+    bounds = jnp.full((batch, len(met.DECIDABLE)), jnp.inf, f)  # no early stop on a criterion
     return (cell, jnp.ones(batch, f), jnp.arange(batch, dtype=jnp.uint32), jnp.uint32(seed), quantiles, bounds)
 
 

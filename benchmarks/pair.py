@@ -7,7 +7,7 @@ measured so that the machine's drift (up to 1.5x over minutes on a shared host) 
 ``REV``'s ``omnijax/`` is extracted (``git archive``) into a temporary folder as the package
 ``omnijax_before`` (the package imports itself relatively, so both load side by side). For each
 uncertainty setting, each version's ``runner._chunk_fn`` is compiled for one chunk of ``--batch``
-draws flying ``--steps`` control steps of 1 ms (``core.make``'s sim and cell), run once, then the
+draws flying ``--steps`` control steps of 1 ms (``core.make``'s sim and cell, built by each version), run once, then the
 two are called alternately ``--rounds`` times. Reported per version: best and median draw-steps/s,
 compile seconds, draws that flew the whole flight; and the per-round ratios (after / before).
 """
@@ -29,12 +29,12 @@ import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-DT = 1e-3
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import core  # noqa: E402
 
 
 def extract(rev: str, into: Path) -> str:
@@ -48,16 +48,11 @@ def extract(rev: str, into: Path) -> str:
 
 
 def program(package: str, unc: str, batch: int, steps: int):
-    """(compiled chunk function, its arguments, compile s, draws ok) of one version."""
-    P, S, R, M = (importlib.import_module(f"{package}.{m}") for m in ("perturbations", "setup", "runner", "metrics"))
-    specs = [] if unc == "none" else list(P.NAMES)
-    sim = S.make_sim("hedral", "smc", duration=steps * DT, dt=DT, control_dt=DT, eval_start=0.0,
-                     max_delay=P.max_delay_steps(specs, DT),
-                     actuator_dynamics=P.actuator_dynamics(specs))._replace(early_stop=False)
-    cell = S.make_inputs(sim, "m3", perturbations_spec=specs, dtype=jnp.float32)
-    f = jnp.float32
-    args = (cell, jnp.ones(batch, f), jnp.arange(batch, dtype=jnp.uint32), jnp.uint32(0),
-            jnp.full((batch, len(P.NAMES)), jnp.nan, f), jnp.full((batch, len(M.DECIDABLE)), jnp.inf, f))
+    """(compiled chunk function, its arguments, compile s, draws ok) of one version: core.py's
+    sim, cell and chunk arguments, built by that version (``core.make``, ``core.chunk_args``)."""
+    R = importlib.import_module(f"{package}.runner")
+    sim, cell = core.make(batch, unc, steps * core.DT, package=package)
+    args = core.chunk_args(cell, batch, package=package)
     t0 = time.perf_counter()
     comp = R._chunk_fn(sim, R.local_devices()).lower(*args).compile()
     compile_s = time.perf_counter() - t0
