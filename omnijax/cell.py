@@ -313,7 +313,22 @@ def check(settings: dict | Cell):
         return engine.build(cell)[0]
 
 
+def structure(settings: dict | Cell):
+    """The static part of a cell's Sim with its numbers zeroed (``rollout.structure``): cells with
+    equal ones fly the same compiled programs, whatever their durations, windows and rates."""
+    from .rollout import structure as of
+
+    return of(check(settings))
+
+
 # --- running -------------------------------------------------------------------------------------
+
+def warm(settings: dict | Cell, chunk: int, devices=None, part: str = "both") -> None:
+    """Compile (or load) the programs of a part of ``chunk`` draws of a cell (``engine.warm``)."""
+    from . import engine
+
+    engine.warm(Cell.from_dict(settings), chunk, devices=devices, part=part)
+
 
 def run_rows(settings: dict | Cell, draws, devices=None, chunk: int | None = None):
     """The rows (a DataFrame) of ``draws`` of a cell (``engine.run_chunk``)."""

@@ -22,6 +22,13 @@ SIZE = 6  # compiled functions kept per cache: ~8.4k memory maps of rollouts, an
 # and ~13 % with every kind on (benchmarks/README.md, "Scalar library calls and YNNPACK"). An empty list turns them off.
 CPU_OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": ""}
 
+# The prelude (``rollout.prepare_batch``: the draws' sampling, initial command and constants) runs once
+# per draw, a tenth of a second for 1024 draws, but XLA:CPU spent about 60 % of a chunk's compile
+# time optimising it (17 of 29 s). At LLVM's level 1 it compiles in about 2/3 of the time and
+# gives the same values bit for bit; level 0 compiles faster still but changes the last bits
+# (it forms no fused multiply-adds), so it is not used.
+PRELUDE_OPTIONS = {"xla_backend_optimization_level": 1}
+
 _caches: list[OrderedDict] = []
 
 
@@ -45,10 +52,13 @@ def cached(build: Callable) -> Callable:
     return get
 
 
-def options(platform: str) -> dict:
-    """XLA compiler options of a rollout compiled for ``platform`` ('cpu', 'gpu', ...): none
-    where this jax or its XLA does not know them (checked once, on a one-op program)."""
-    return dict(CPU_OPTIONS) if platform == "cpu" and _known(tuple(CPU_OPTIONS.items())) else {}
+def options(platform: str, prelude: bool = False) -> dict:
+    """XLA compiler options of a rollout compiled for ``platform`` ('cpu', 'gpu', ...), or of its
+    prelude: none where this jax or its XLA does not know them (checked once, on a one-op program)."""
+    if platform != "cpu":
+        return {}
+    opts = {**CPU_OPTIONS, **(PRELUDE_OPTIONS if prelude else {})}
+    return opts if _known(tuple(opts.items())) else {}
 
 
 @functools.cache
@@ -63,11 +73,11 @@ def _known(items: tuple) -> bool:
     return True
 
 
-def jit(fn: Callable, platform: str) -> Callable:
-    """``jax.jit(fn)`` with ``options(platform)`` (only where there are any)."""
+def jit(fn: Callable, platform: str, prelude: bool = False) -> Callable:
+    """``jax.jit(fn)`` with ``options(platform, prelude)`` (only where there are any)."""
     import jax
 
-    opts = options(platform)
+    opts = options(platform, prelude)
     return jax.jit(fn, compiler_options=opts) if opts else jax.jit(fn)
 
 

@@ -270,9 +270,15 @@ def rank(cfg: Configuration, p: Params | None = None) -> int:
     return int(np.linalg.matrix_rank(M, tol=1e-5))
 
 
+@functools.cache
+def nominal_rank(cfg: Configuration) -> int:
+    """``rank(cfg)`` at the paper's parameters, computed once per airframe (every cell asks)."""
+    return rank(cfg)
+
+
 def require_full_rank(cfg: Configuration, what: str = "a fully-actuated controller") -> None:
     """Raise a clear error for an under-actuated airframe (Half-Tilt: rank 5)."""
-    r = rank(cfg)
+    r = nominal_rank(cfg)
     if r < 6:
         raise ValueError(
             f"configuration {cfg.name!r} is under-actuated: rank(G_b) = {r} < 6, so {what} "

@@ -27,7 +27,8 @@ def build(cell: Cell | dict):
         raise ValueError(f"sim.dtype must be one of {list(setup.DTYPES)}")
     specs = perturbations.normalize(list(cell.perturbations), "perturbations", cell.params.get("e", PAPER["e"]))
     sim = setup.make_sim(cell.config, cell.controller, max_delay=perturbations.max_delay_steps(specs, cell.sim.dt),
-                         actuator_dynamics=perturbations.actuator_dynamics(specs), **sim_opts)
+                         actuator_dynamics=perturbations.actuator_dynamics(specs),
+                         sequences=perturbations.has_sequences(specs), **sim_opts)
     inputs = setup.make_inputs(sim, cell.maneuver, cell.params, cell.gains, specs, cell.limits.omega_max,
                                cell.limits.angle_max_deg, asdict(cell.criteria), dtype)
     return sim, inputs
@@ -56,6 +57,24 @@ def rows(cell: Cell | dict, result: dict) -> pd.DataFrame:
     return df
 
 
+def batch(cell: Cell, chunk: int, devices=None) -> int:
+    """Draws per runner call of a part of ``chunk`` draws: the chunk, capped per backend
+    (``runner.batch_size``). Every call of the cell's part flies this shape (``runner.run_draws``)."""
+    cap = runner.batch_size(devices)
+    return chunk if cap is None else min(chunk, cap)
+
+
+def warm(cell: Cell | dict, chunk: int, devices=None, part: str = "both") -> None:
+    """Compile (or load) the programs that ``run_chunk(cell, draws of a part of chunk, devices)``
+    flies (``runner.warm``; ``part``: 'prelude', 'flight' or 'both'), without flying: the sweep
+    runner's compile-ahead."""
+    cell = Cell.from_dict(cell)
+    with precision.scope(cell.sim.dtype):
+        sim, inputs = build(cell)
+        vector = cell.mode == "bisect" and cell.bisect.reading == "vector"
+        runner.warm(sim, inputs, batch(cell, chunk, devices), devices, vector, part)
+
+
 def run_chunk(cell: Cell | dict, draws, devices=None, chunk: int | None = None) -> pd.DataFrame:
     """Rows of ``draws`` (global draw indices) of one cell.
 
@@ -70,47 +89,44 @@ def run_chunk(cell: Cell | dict, draws, devices=None, chunk: int | None = None) 
 
 
 def _run_chunk(cell: Cell, draws: np.ndarray, devices, chunk: int) -> pd.DataFrame:
-    from . import bisect
-
     sim, inputs = build(cell)
-    cap = runner.batch_size(devices)  # draws per runner call on this backend
-    batch = chunk if cap is None else min(chunk, cap)
+    size = batch(cell, chunk, devices)  # draws per runner call on this backend
     seed, mode, specs = int(cell.seed), cell.mode, list(cell.perturbations)
     # Without random perturbations every draw is the same run: run one, repeat its row.
     same = perturbations.is_deterministic(specs)
     todo = draws[:1] if same else draws
-    if same and mode == "bisect":
-        batch = 1  # one draw per run: the runner's smallest shape, shared with the baseline
 
     def repeat(res: dict) -> dict:  # the one row of a deterministic cell, for every draw
         res = {k: np.repeat(np.asarray(v)[:1], len(draws), axis=0) for k, v in res.items()}
         return {**res, "draw": draws}
 
     if mode == "simulate":
-        res = runner.run_draws(sim, inputs, seed, todo, kappa=float(cell.kappa), chunk=batch, devices=devices)
+        res = runner.run_draws(sim, inputs, seed, todo, kappa=float(cell.kappa), chunk=size, devices=devices)
         return rows(cell, repeat(res) if same else res)
+    from . import bisect  # the searches (and scipy.stats, seconds to import) only where a cell searches
+
     bisect.require_robust_gain(cell.controller)
     crit = bisect.PassCriterion.from_dict(cell.pass_criterion)
     if mode == "sensitivity":
         from . import sensitivity
 
-        return rows(cell, sensitivity.run_rows(cell, sim, inputs, seed, draws, crit, batch, devices))
+        return rows(cell, sensitivity.run_rows(cell, sim, inputs, seed, draws, crit, size, devices))
     opts = asdict(cell.bisect)
     kappa_o, reading = float(opts["kappa_o"]), opts["reading"]
     search_opts = {k: opts[k] for k in ("kappa_o", "kappa_hi", "iterations", "scan_points", "reading")}
-    base = bisect.baseline(sim, inputs, seed, kappa_o, reading, batch, devices)
+    base = bisect.baseline(sim, inputs, seed, kappa_o, reading, size, devices)
     hold = int(draws.max()) + 1 + np.arange(len(draws))  # held-out draws: disjoint from the search's
     m = int(opts["criterion_draws"])
     extra = {} if m == 0 else {name: (crit.scaled(f), m) for name, f in (("half", 0.5), ("double", 2.0))}
     if not specs:  # the nominal cell: UIF = 1 by definition, no search
         res = bisect.nominal(base, len(todo), search_opts, extra)
     else:
-        res = bisect.search(sim, inputs, seed, todo, crit, base, **search_opts, extra=extra, chunk=batch,
+        res = bisect.search(sim, inputs, seed, todo, crit, base, **search_opts, extra=extra, chunk=size,
                             devices=devices)
         scalar = res.get("kappa_scalar_star", res["kappa_star"])
         res.update(bisect.certify(sim, inputs, seed, todo, crit, base, scalar, res["at_lower_bound"], kappa_o,
                                   reading, holdout=bool(opts["holdout"]), holdout_draws=hold[:len(todo)],
-                                  chunk=batch, devices=devices))
+                                  chunk=size, devices=devices))
     if same:
         res = repeat(res)
         for name in extra:  # the criterion subset is the first m of the cell's draws, as for random cells

@@ -159,8 +159,10 @@ def finish(acc: Acc, p_plant, duration, window, status, fail_time, n_rotors=4):
     laid out as u: ``n_rotors`` speeds, then n_rotors beta (chatter_beta) and gamma (chatter_gamma)
     where the airframe has those servos."""
     n = jnp.maximum(acc.n_eval, 1.0)
-    pcf = total(acc, "power") / duration
-    tv = total(acc, "tv") / window
+    # Times the reciprocal, as XLA computes a division by a constant: the same values whether the
+    # duration and window are constants or traced (``rollout.Span``).
+    pcf = total(acc, "power") * (1.0 / duration)
+    tv = total(acc, "tv") * (1.0 / window)
     rad2deg = 180.0 / jnp.pi
     out = dict(
         rms_pos=jnp.sqrt(total(acc, "pos_sq") / n), max_pos=acc.pos_max,

@@ -287,6 +287,16 @@ def actuator_dynamics(specs) -> bool:
     return any(s["kind"] in LAGGED or KINDS[s["kind"]].acts_on == "actuators" for s in normalize(specs))
 
 
+SEQUENCES = ("random_disturbance", "dryden_turbulence")
+"""The built-in kinds that draw a disturbance sequence (``Draw.a_seq``)."""
+
+
+def has_sequences(specs) -> bool:
+    """Whether these specs can give a draw a disturbance sequence (static: without, a draw carries
+    one zero value, ``setup.make_sim``). A registered kind that acts on the disturbance counts."""
+    return any(s["kind"] in SEQUENCES or KINDS[s["kind"]].acts_on == "disturbance" for s in normalize(specs))
+
+
 def max_delay_steps(specs, dt: float) -> int:
     """Static length of the transport-delay line for these specs."""
     steps = [0]

@@ -55,7 +55,11 @@ from .params import Params
 
 
 class Sim(NamedTuple):
-    """Static settings: changing one of these compiles a new rollout."""
+    """The flight's settings. What changes the program's structure is static (airframe, controller,
+    allocation, attitude, recording, the step sizes, the capacities ``block_steps``, ``n_dist_max``
+    and ``max_delay``); the numbers ``Span`` holds (step counts, the window, the disturbance rate)
+    are traced from ``CellInputs.span``: ``structure(sim)`` is the key a compiled rollout is kept
+    on, so another duration flies the same program."""
 
     cfg: Configuration
     controller: str  # 'smc' | 'pid'
@@ -71,6 +75,8 @@ class Sim(NamedTuple):
     early_stop: bool = D.EARLY_STOP  # stop decided draws (module docstring); False: every draw flies the whole flight
     attitude: str = D.ATTITUDE  # 'euler' (the paper's Z-Y-X angles) | 'so3' (unit quaternion): ``omnijax.attitude``
     actuator_dynamics: bool = True  # False: no lag or rate limit in the cell, the actuators pass through (faster)
+    block_steps: int = 250  # control steps per block of the time loop (``blocks``; ``BLOCK_STEPS`` at most)
+    n_dist_max: int = 0  # capacity of the disturbance sequence (>= n_dist; 0: n_dist), values
 
     @property
     def dt_c(self):
@@ -95,6 +101,41 @@ class Criteria(NamedTuple):
     min_cos_theta: jnp.ndarray  # below this |cos theta| the Euler kinematics are singular
 
 
+class Span(NamedTuple):
+    """The flight's numbers, traced (``CellInputs.span``): changing one compiles nothing. The floats
+    are computed on the host in float64 (``span``), as the constants they replace were."""
+
+    n_steps: jnp.ndarray  # int32, control steps
+    eval_start: jnp.ndarray  # int32, first control step of the evaluation window
+    dist_every: jnp.ndarray  # int32, plant steps per update of the random disturbance
+    duration: jnp.ndarray  # s, n_steps dt_c
+    window: jnp.ndarray  # s, length of the evaluation window
+    dist_dt: jnp.ndarray  # s, dt dist_every
+
+
+def span(sim: Sim, dtype=None) -> Span:
+    """The numbers of ``sim`` (Python scalars; arrays of ``dtype`` for the floats and int32 for the
+    counts where ``dtype`` is given, as ``setup.make_inputs`` puts them in the cell)."""
+    vals = Span(sim.n_steps, sim.eval_start, sim.dist_every, sim.duration, (sim.n_steps - sim.eval_start) * sim.dt_c,
+                sim.dt * sim.dist_every)
+    if dtype is None:
+        return vals
+    return Span(*(jnp.asarray(v, jnp.int32) for v in vals[:3]), *(jnp.asarray(v, dtype) for v in vals[3:]))
+
+
+def structure(sim: Sim) -> Sim:
+    """The static part of ``sim``, on which compiled rollouts are kept: its ``Span`` numbers zeroed
+    (they come from the cell). A recording Sim keeps them (the series' length is a shape)."""
+    if sim.record:
+        return sim
+    return sim._replace(n_steps=0, eval_start=0, dist_every=0, n_dist_max=seq_len(sim))
+
+
+def seq_len(sim: Sim) -> int:
+    """Length of the disturbance sequence a draw carries (static): ``n_dist_max``, or n_dist."""
+    return sim.n_dist_max or sim.n_dist
+
+
 class CellInputs(NamedTuple):
     """Traced per-cell inputs shared by all draws of the cell."""
 
@@ -105,6 +146,7 @@ class CellInputs(NamedTuple):
     limits: tuple  # (lo (nu,), hi (nu,)) actuator bounds
     crit: Criteria
     barrier: jnp.ndarray = True  # bool, traced, true: the fusion barriers' predicate (``omnijax.fusion``; None: none)
+    span: Span | None = None  # the flight's numbers (None: the Sim's own, as constants)
 
 
 INITIAL_STATES = ("reference", "rest")
@@ -113,10 +155,15 @@ DECIDE_MARGIN = 1e-5  # relative: a lower bound must exceed its upper bound by t
 COMPACT_MIN_BATCH = 32  # rollout_batch compacts batches of at least this many draws per device
 
 
-def disturbance(sim: Sim, draw: perturbations.Draw, j):
+def numbers(sim: Sim, cell: CellInputs) -> Span:
+    """The flight's numbers: the cell's traced ``span``, or the Sim's own (constants)."""
+    return span(sim) if cell.span is None else cell.span
+
+
+def disturbance(sim: Sim, sp: Span, draw: perturbations.Draw, j):
     """a_d (6,) at plant step j (eq. cd): constant part plus the sequence (winds, gusts), held for
     ``dist_every`` steps."""
-    seq = draw.a_seq[jnp.minimum(j // sim.dist_every, sim.n_dist - 1)]
+    seq = draw.a_seq[jnp.minimum(j // sp.dist_every, seq_len(sim) - 1)]
     return draw.a_const + jnp.concatenate([seq, jnp.zeros(3, seq.dtype)])
 
 
@@ -289,8 +336,8 @@ def prepare(sim: Sim, cell: CellInputs, kappa, key, quantiles=None, bounds=None)
     """(Lane, initial Carry, sampled values dict) of one draw (``rollout``'s arguments)."""
     cfg, nu, f = sim.cfg, sim.cfg.nv, cell.nominal.m.dtype
     dt_c = jnp.asarray(sim.dt_c, f)
-    draw, sampled = perturbations.sample(cell.pert, cell.nominal, cell.limits, key, nu, sim.dt, sim.n_dist,
-                                         sim.dt * sim.dist_every, quantiles, cfg.n_rotors)
+    draw, sampled = perturbations.sample(cell.pert, cell.nominal, cell.limits, key, nu, sim.dt, seq_len(sim),
+                                         numbers(sim, cell).dist_dt, quantiles, cfg.n_rotors)
     rg = control.robust_gain(sim.controller)  # the gain kappa scales (None: kappa does nothing)
     gains = cell.gains if rg is None else cell.gains._replace(**{rg: getattr(cell.gains, rg) * gain_scale(kappa, f)})
     # The allocation knows the actuator ranges and the actuators' rate limits over one control period.
@@ -321,13 +368,13 @@ def prepare(sim: Sim, cell: CellInputs, kappa, key, quantiles=None, bounds=None)
 
 def control_step(sim: Sim, cell: CellInputs, lane: Lane, c: Carry, k):
     """One control step k of one draw: (next Carry, time-series sample or None)."""
-    cfg, f, draw, crit = sim.cfg, cell.nominal.m.dtype, lane.draw, cell.crit
+    cfg, f, draw, crit, sp = sim.cfg, cell.nominal.m.dtype, lane.draw, cell.crit, numbers(sim, cell)
     dt, dt_c = jnp.asarray(sim.dt, f), jnp.asarray(sim.dt_c, f)
 
     def plant_step(state, j):
         x, act, acc, u_cmd, h_last, sat_any = state
         act, st = actuator_stage(draw.act, lane.act, lane.lag, act, u_cmd, dt, sim.actuator_dynamics)
-        x, h_last = plant_stage(cfg, draw.plant, lane.Gb_true, x, st, h_last, disturbance(sim, draw, j), draw.M_d,
+        x, h_last = plant_stage(cfg, draw.plant, lane.Gb_true, x, st, h_last, disturbance(sim, sp, draw, j), draw.M_d,
                                 dt, sim.attitude)
         acc = plant_metrics_stage(cfg, acc, st, dt)
         return (x, act, acc, u_cmd, h_last, sat_any | jnp.any(jnp.stack(st.sat))), (
@@ -337,10 +384,10 @@ def control_step(sim: Sim, cell: CellInputs, lane: Lane, c: Carry, k):
     ref = fusion.kept(trajectories.reference, cell.traj, t)  # shared by the draws: once per step, not per lane
     # A step past the flight (the last block's tail, ``run_block``) is one in which no draw is
     # alive: the carry is kept as it was, by the same select that freezes a failed draw.
-    alive = (c.status == metrics.OK) & (k < sim.n_steps)
+    alive = (c.status == metrics.OK) & (k < sp.n_steps)
     x_vec = state(c)
     e_p, e_o = errors_stage(x_vec, ref[0], sim.attitude)
-    in_win = (k >= sim.eval_start) & alive
+    in_win = (k >= sp.eval_start) & alive
     out_band = (e_p > crit.settle_pos) | (e_o > crit.settle_att)
     cstate, u_cmd, lim = control_stage(sim, lane.model, c, ref, dt_c)
     step = metrics.Step(t, x_vec, ref[0], u_cmd, alive.astype(f), in_win.astype(f), dt_c)
@@ -358,39 +405,36 @@ def control_step(sim: Sim, cell: CellInputs, lane: Lane, c: Carry, k):
     return nxt, series
 
 
-def blocks(sim: Sim):
-    """(control steps per block, number of blocks) of the time loop: the fewest blocks of at most
-    ``BLOCK_STEPS``, of equal length, so that the last block's tail (steps past the flight, which
-    change nothing but cost a step each) is shorter than the number of blocks (2197 steps: 9 blocks
-    of 245, a tail of 8 steps, where blocks of 250 left 53)."""
-    n = -(-sim.n_steps // min(BLOCK_STEPS, sim.n_steps))
-    return -(-sim.n_steps // n), n
+def blocks(sim: Sim, n_steps):
+    """(control steps per block, number of blocks) of the time loop: blocks of ``sim.block_steps``
+    (static: ``setup.make_sim`` takes ``BLOCK_STEPS``, or the power of two at or above a shorter
+    flight), as many as cover ``n_steps`` (traced or not); the last block's tail of steps past the
+    flight changes nothing but costs a step each."""
+    b = sim.block_steps
+    return b, (n_steps + b - 1) // b
 
 
 def run_block(sim: Sim, cell: CellInputs, lane: Lane, c: Carry, b):
     """Control steps of block b: (Carry, series); steps past the flight (the last block's tail)
     change nothing (``control_step``: no draw is alive in them)."""
-    block, _ = blocks(sim)
+    block = sim.block_steps
     return jax.lax.scan(lambda c, k: control_step(sim, cell, lane, c, k), c, b * block + jnp.arange(block))
-
-
-def eval_window(sim: Sim) -> float:
-    """Length of the evaluation window, s."""
-    return (sim.n_steps - sim.eval_start) * sim.dt_c
 
 
 def undecided(sim: Sim, cell: CellInputs, lane: Lane, c: Carry, b):
     """Whether the draw runs block b: the flight is not over, it has not failed, and no lower bound
     on a ``metrics.DECIDABLE`` column has passed its limit."""
-    low = metrics.lower_bounds(c.acc, cell.nominal, sim.duration, eval_window(sim), sim.n_steps - sim.eval_start,
-                               sim.n_steps * sim.n_sub, sim.cfg.n_rotors)
-    return (b < blocks(sim)[1]) & (c.status == metrics.OK) & ~jnp.any(low > lane.limit)
+    sp = numbers(sim, cell)
+    low = metrics.lower_bounds(c.acc, cell.nominal, sp.duration, sp.window, sp.n_steps - sp.eval_start,
+                               sp.n_steps * sim.n_sub, sim.cfg.n_rotors)
+    return (b < blocks(sim, sp.n_steps)[1]) & (c.status == metrics.OK) & ~jnp.any(low > lane.limit)
 
 
 def finish(sim: Sim, cell: CellInputs, final: Carry, kappa):
     """The metrics dict of one draw from its final carry (``metrics.finish``), with status and kappa."""
     f = cell.nominal.m.dtype
-    out = metrics.finish(final.acc, cell.nominal, sim.duration, eval_window(sim), final.status, final.fail_time,
+    sp = numbers(sim, cell)
+    out = metrics.finish(final.acc, cell.nominal, sp.duration, sp.window, final.status, final.fail_time,
                          sim.cfg.n_rotors)
     kap = jnp.asarray(kappa, f)
     out.update(status=final.status, **({"kappa": kap} if kap.ndim == 0 else {"kappa_t": kap[0], "kappa_r": kap[1]}))
@@ -403,24 +447,29 @@ def rollout(sim: Sim, cell: CellInputs, kappa, key, quantiles=None, bounds=None)
     (NaN: random); ``bounds`` (len(metrics.DECIDABLE),) upper bounds past which the draw may stop
     (module docstring; None or inf: it stops only when it has failed)."""
     with fusion.barrier(cell.barrier):
-        return _rollout(sim, cell, kappa, key, quantiles, bounds)
+        lane, carry, sampled = prepare(sim, cell, kappa, key, quantiles, bounds)
+        out = fly(sim, cell, lane, carry, kappa)
+    return (out[0], sampled, out[1]) if sim.record else (out[0], sampled)
 
 
-def _rollout(sim: Sim, cell: CellInputs, kappa, key, quantiles, bounds):
-    lane, carry, sampled = prepare(sim, cell, kappa, key, quantiles, bounds)
-    _, n_blocks = blocks(sim)
-    if sim.record or not sim.early_stop:
-        final, series = jax.lax.scan(lambda c, b: run_block(sim, cell, lane, c, b), carry, jnp.arange(n_blocks))
-        if sim.record:
-            series = jax.tree.map(lambda a: a.reshape((-1,) + a.shape[2:])[:sim.n_steps], series)
+def fly(sim: Sim, cell: CellInputs, lane: Lane, carry: Carry, kappa):
+    """One prepared draw's time loop and metrics: (metrics dict, time series or None). Early
+    stopping (``sim.early_stop``): a ``while_loop`` over the blocks while the draw is ``undecided``;
+    otherwise every block; recording: a scan over the blocks (static count) that keeps the series."""
+    sp = numbers(sim, cell)
+    series = None
+    if sim.record:
+        final, series = jax.lax.scan(lambda c, b: run_block(sim, cell, lane, c, b), carry,
+                                     jnp.arange(blocks(sim, sim.n_steps)[1]))
+        series = jax.tree.map(lambda a: a.reshape((-1,) + a.shape[2:])[:sim.n_steps], series)
+    elif not sim.early_stop:
+        final = jax.lax.fori_loop(0, blocks(sim, sp.n_steps)[1],
+                                  lambda b, c: run_block(sim, cell, lane, c, b)[0], carry)
     else:
         _, final = jax.lax.while_loop(lambda s: undecided(sim, cell, lane, s[1], s[0]),
                                       lambda s: (s[0] + 1, run_block(sim, cell, lane, s[1], s[0])[0]),
                                       (jnp.int32(0), carry))
-    out = finish(sim, cell, final, kappa)
-    if sim.record:
-        return out, sampled, series
-    return out, sampled
+    return finish(sim, cell, final, kappa), series
 
 
 def compaction_windows(batch: int) -> tuple:
@@ -430,22 +479,34 @@ def compaction_windows(batch: int) -> tuple:
     return (batch // 2, batch // 4) if batch >= COMPACT_MIN_BATCH else ()
 
 
+def prepare_batch(sim: Sim, cell: CellInputs, kappas, keys, quantiles=None, bounds=None):
+    """``vmap(prepare)`` over a batch: (lanes, carries, sampled). The runner compiles it as a program
+    of its own, for compile time rather than speed (``compiled.PRELUDE_OPTIONS``): it runs once per draw."""
+    with fusion.barrier(cell.barrier):
+        return jax.vmap(lambda k, key, q, b: prepare(sim, cell, k, key, q, b))(kappas, keys, quantiles, bounds)
+
+
 def rollout_batch(sim: Sim, cell: CellInputs, kappas, keys, quantiles=None, bounds=None):
-    """``vmap(rollout)`` over a batch (leading axis) with the same rows, in which decided draws stop
+    """``vmap(rollout)`` over a batch (leading axis): ``fly_batch`` of ``prepare_batch``, with the
+    same rows as one draw at a time. Returns (metrics, sampled)."""
+    lanes, carry, sampled = prepare_batch(sim, cell, kappas, keys, quantiles, bounds)
+    return fly_batch(sim, cell, lanes, carry, kappas), sampled
+
+
+def fly_batch(sim: Sim, cell: CellInputs, lanes: Lane, carry: Carry, kappas):
+    """The prepared draws' time loops (``fly``, vmapped) and their metrics, in which decided draws stop
     costing time: under vmap a loop runs every lane while any lane is undecided, so once at most
     w lanes are (``compaction_windows``), those are gathered into a batch of w and the loop goes
     on with it alone; their carries are scattered back at the end. Each draw runs exactly the
     blocks it runs alone (a decided draw's carry is frozen), so its metrics are the same."""
     with fusion.barrier(cell.barrier):
-        return _rollout_batch(sim, cell, kappas, keys, quantiles, bounds)
+        return _fly_batch(sim, cell, lanes, carry, kappas)
 
 
-def _rollout_batch(sim: Sim, cell: CellInputs, kappas, keys, quantiles, bounds):
-    n = keys.shape[0]
+def _fly_batch(sim: Sim, cell: CellInputs, lanes: Lane, carry: Carry, kappas):
+    n = kappas.shape[0]
     if sim.record or not sim.early_stop or not compaction_windows(n):
-        return jax.vmap(lambda k, key, q, b: rollout(sim, cell, k, key, q, b))(kappas, keys, quantiles, bounds)
-    lanes, carry, sampled = jax.vmap(lambda k, key, q, b: prepare(sim, cell, k, key, q, b))(
-        kappas, keys, quantiles, bounds)
+        return jax.vmap(lambda lane, c, k: fly(sim, cell, lane, c, k)[0])(lanes, carry, kappas)
     und = jax.vmap(lambda lane, c, b: undecided(sim, cell, lane, c, b), in_axes=(0, 0, None))
     blk = jax.vmap(lambda lane, c, b: run_block(sim, cell, lane, c, b)[0], in_axes=(0, 0, None))
 
@@ -472,4 +533,4 @@ def _rollout_batch(sim: Sim, cell: CellInputs, kappas, keys, quantiles, bounds):
 
     b0 = jnp.int32(0)
     final = phases(lanes, carry, b0, und(lanes, carry, b0), compaction_windows(n))
-    return jax.vmap(lambda c, k: finish(sim, cell, c, k))(final, kappas), sampled
+    return jax.vmap(lambda c, k: finish(sim, cell, c, k))(final, kappas)

@@ -10,30 +10,97 @@ chattering metrics amplify a last-bit difference (README, "The Monte Carlo engin
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, PartitionSpec as P
+from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
-from . import compiled, defaults as D, perturbations
+from . import cache, compiled, defaults as D, perturbations
 from .metrics import DECIDABLE
-from .rollout import CellInputs, Sim, rollout_batch
+from .rollout import CellInputs, Sim, fly_batch, prepare_batch, span, structure
 
 
 @compiled.cached
-def _chunk_fn(sim: Sim, devices: tuple) -> Callable:
-    """jit(shard_map(vmap(rollout))) for one static Sim over ``devices``: (cell, kappas (n,) or
-    (n, 2), draw indices (n,), seed, quantiles (n, K), bounds (n, len(DECIDABLE)))."""
-
-    def per_device(cell, kappas, idx, seed, quantiles, bounds):
-        keys = jax.vmap(lambda i: perturbations.draw_key(seed, i))(idx)
-        return rollout_batch(sim, cell, kappas, keys, quantiles, bounds)
-
+def _programs(sim: Sim, devices: tuple) -> tuple:
+    """(prelude, flight): jit(shard_map(...)) of ``rollout.prepare_batch`` and ``rollout.fly_batch``
+    for one static Sim (``rollout.structure``) over ``devices``. The prelude runs once per draw
+    and is compiled for compile time (``compiled.PRELUDE_OPTIONS``); the flight for speed."""
+    cache.ensure()
     mesh = Mesh(np.array(devices), ("d",))
-    fn = jax.shard_map(per_device, mesh=mesh, in_specs=(P(), P("d"), P("d"), P(), P("d"), P("d")), out_specs=P("d"),
-                       check_vma=False)
-    return compiled.jit(fn, devices[0].platform)
+
+    def prelude(cell, kappas, idx, seed, quantiles, bounds):
+        keys = jax.vmap(lambda i: perturbations.draw_key(seed, i))(idx)
+        return prepare_batch(sim, cell, kappas, keys, quantiles, bounds)
+
+    def flight(cell, lanes, carry, kappas):
+        return fly_batch(sim, cell, lanes, carry, kappas)
+
+    d = P("d")
+    platform = devices[0].platform
+    return (compiled.jit(jax.shard_map(prelude, mesh=mesh, in_specs=(P(), d, d, P(), d, d), out_specs=d,
+                                       check_vma=False), platform, prelude=True),
+            compiled.jit(jax.shard_map(flight, mesh=mesh, in_specs=(P(), d, d, d), out_specs=d, check_vma=False),
+                         platform))
+
+
+class Chunk(NamedTuple):
+    """One chunk of draws of one static Sim: its prelude, then its flight (``_programs``), jitted or
+    compiled ahead of time. Called as (cell, kappas (n,) or (n, 2), draw indices (n,), seed,
+    quantiles (n, K), bounds (n, len(DECIDABLE))) -> (metrics, sampled)."""
+
+    prelude: Callable
+    flight: Callable
+
+    def __call__(self, cell, kappas, idx, seed, quantiles, bounds):
+        lanes, carry, sampled = self.prelude(cell, kappas, idx, seed, quantiles, bounds)
+        return self.flight(cell, lanes, carry, kappas), sampled
+
+    def lower(self, *args) -> _Lowered:
+        """Ahead-of-time lowering of both programs for these arguments (``.compile()``)."""
+        return _Lowered(self, args)
+
+
+class _Lowered(NamedTuple):
+    chunk: Chunk
+    args: tuple
+
+    def compile(self) -> Chunk:
+        """Both programs compiled (the prelude is run once on the arguments, to give the flight its
+        inputs: a tenth of a second for a chunk of 1024 draws)."""
+        cell, kappas = self.args[:2]
+        pre = self.chunk.prelude.lower(*self.args).compile()
+        lanes, carry, _ = pre(*self.args)
+        return _Compiled(pre, self.chunk.flight.lower(cell, lanes, carry, kappas).compile())
+
+
+class _Compiled(Chunk):
+    """A Chunk of two compiled programs; ``memory_analysis`` and ``cost_analysis`` are the flight's."""
+
+    def memory_analysis(self):
+        return self.flight.memory_analysis()
+
+    def cost_analysis(self):
+        return self.flight.cost_analysis()
+
+    def as_text(self) -> str:
+        return self.prelude.as_text() + "\n" + self.flight.as_text()
+
+
+def _chunk_fn(sim: Sim, devices: tuple) -> Chunk:
+    """The chunk function of ``sim`` over ``devices``: the programs of its structure
+    (``rollout.structure``), so that Sims that differ only in their numbers share them. The
+    cell passed must carry the Sim's numbers (``with_span``)."""
+    return Chunk(*_programs(structure(sim), tuple(devices)))
+
+
+def with_span(sim: Sim, cell: CellInputs) -> CellInputs:
+    """The cell with ``sim``'s numbers as its traced span (``rollout.Span``)."""
+    return cell._replace(span=span(sim, cell.nominal.m.dtype))
+
+
+_chunk_fn.cache_clear = _programs.cache_clear
 
 
 # Draws per runner call, per backend. CPU: a draw-step costs 3-7 % more at 4096 draws per device
@@ -82,8 +149,9 @@ def run_draws(sim: Sim, cell: CellInputs, seed: int, draws, kappa=D.KAPPA, chunk
     len(perturbations.NAMES)); ``bounds`` (C,) or (n, C), C = len(DECIDABLE), are upper
     bounds on those columns past which a draw stops early (its other columns then unfinished: for
     pass/fail probes; None: inf, a draw stops only when it has failed, which changes nothing);
-    ``chunk`` is rounded up to a multiple of the device count;
-    ``on_chunk(done, total)`` is called after each chunk (progress)."""
+    ``chunk`` is rounded up to a multiple of the device count, and every call flies a whole chunk
+    (fewer draws are padded with rows that stop before their first block), so that one program
+    serves every call of a structure; ``on_chunk(done, total)`` is called after each chunk (progress)."""
     devices = local_devices() if devices is None else tuple(devices)
     draws = np.asarray(draws, dtype=np.int64)
     n = len(draws)
@@ -96,8 +164,9 @@ def run_draws(sim: Sim, cell: CellInputs, seed: int, draws, kappa=D.KAPPA, chunk
     C = len(DECIDABLE)
     bounds = np.full((n, C), np.inf) if bounds is None else np.broadcast_to(np.asarray(bounds, float), (n, C))
     nd = len(devices)
-    size = -(-min(chunk, n) // nd) * nd
+    size = -(-chunk // nd) * nd
     fn = _chunk_fn(sim, devices)
+    cell = with_span(sim, cell)
     f = cell.nominal.m.dtype
     order = _spread(size, nd)
     back = np.argsort(order)
@@ -115,3 +184,29 @@ def run_draws(sim: Sim, cell: CellInputs, seed: int, draws, kappa=D.KAPPA, chunk
     metrics = {k: np.concatenate([p[0][k] for p in parts]) for k in parts[0][0]}
     sampled = {k: np.concatenate([p[1][k] for p in parts]) for k in parts[0][1]}
     return {"draw": draws, **metrics, **sampled}
+
+
+def warm(sim: Sim, cell: CellInputs, chunk: int, devices=None, vector: bool = False, part: str = "both") -> None:
+    """Compile (or load from the persistent cache) the programs that ``run_draws(sim, cell, ...,
+    chunk=chunk, devices=devices)`` flies, through jit's own cache, without flying: the prelude by
+    one call on placeholder draws; the flight by one call on zeros of the prelude's output shapes
+    (``jax.eval_shape``) whose ``Span`` says 0 steps, so no block runs. ``part`` 'prelude' |
+    'flight' | 'both': the two are independent, so two threads can compile them at once (the
+    sweep runner's compile-ahead). ``vector``: the calls' kappa is [kappa_t, kappa_r]."""
+    devices = local_devices() if devices is None else tuple(devices)
+    size = -(-chunk // len(devices)) * len(devices)
+    f = cell.nominal.m.dtype
+    cell = cell._replace(span=span(sim._replace(n_steps=0), f))
+    C, K = len(DECIDABLE), len(perturbations.NAMES)
+    kap = jnp.ones((size, 2) if vector else size, f)
+    args = (cell, kap, jnp.zeros(size, jnp.uint32), jnp.uint32(0), jnp.full((size, K), jnp.nan, f),
+            jnp.full((size, C), jnp.inf, f))
+    prelude, flight = _programs(structure(sim), devices)
+    if part in ("prelude", "both"):
+        jax.block_until_ready(prelude(*args))
+    if part in ("flight", "both"):
+        mesh = Mesh(np.array(devices), ("d",))  # as the prelude's outputs lie: rows split, empty arrays whole
+        lanes, carry, _ = jax.tree.map(
+            lambda s: jnp.zeros(s.shape, s.dtype, device=NamedSharding(mesh, P("d") if s.size else P())),
+            jax.eval_shape(prelude, *args))
+        jax.block_until_ready(flight(cell, lanes, carry, kap))

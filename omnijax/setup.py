@@ -12,17 +12,21 @@ from . import configs, control, defaults as D, perturbations, precision, traject
 from .attitude import ATTITUDES
 from .configs import Configuration
 from .params import Params, default_params, validate
-from .rollout import INITIAL_STATES, CellInputs, Criteria, Sim
+from .rollout import BLOCK_STEPS, INITIAL_STATES, CellInputs, Criteria, Sim, span
 
 DTYPES = {"float32": jnp.float32, "float64": jnp.float64}
 
 
 def make_sim(config, controller, duration=D.DURATION, dt=D.DT, control_dt=D.CONTROL_DT, eval_start=D.EVAL_START,
              disturbance_rate_hz=D.DISTURBANCE_RATE_HZ, max_delay=0, record=False, initial=D.INITIAL,
-             allocation=D.ALLOCATION, early_stop=D.EARLY_STOP, attitude=D.ATTITUDE, actuator_dynamics=True) -> Sim:
-    """Validate the rates (s, Hz) and build the static Sim; ``control_dt`` None: ``dt``; ``attitude``
+             allocation=D.ALLOCATION, early_stop=D.EARLY_STOP, attitude=D.ATTITUDE, actuator_dynamics=True,
+             sequences=True) -> Sim:
+    """Validate the rates (s, Hz) and build the Sim; ``control_dt`` None: ``dt``; ``attitude``
     'euler' | 'so3' (``omnijax.attitude``); ``actuator_dynamics`` False: the cell has no actuator
-    lag or rate limit (``perturbations.actuator_dynamics``), so the rollout skips their solution."""
+    lag or rate limit (``perturbations.actuator_dynamics``), so the rollout skips their solution;
+    ``sequences`` False: no kind draws a disturbance sequence (``perturbations.has_sequences``).
+    The capacities (``max_delay``, the disturbance sequence, the block length) are rounded up to
+    powers of two (``capacity``), so that flights of other lengths and delays share a program."""
     cfg = configs.get_config(config) if isinstance(config, str) else config
     kind = control.get_controller(controller)
     configs.require_full_rank(cfg, f"the {kind} controller")
@@ -45,9 +49,20 @@ def make_sim(config, controller, duration=D.DURATION, dt=D.DT, control_dt=D.CONT
     if initial not in INITIAL_STATES:
         raise ValueError(f"initial = {initial!r}: expected one of {list(INITIAL_STATES)}")
     dist_every = max(1, round(1.0 / (disturbance_rate_hz * dt)))
+    n_dist = -(-n_steps * n_sub // dist_every)
     return Sim(cfg, kind, float(dt), int(n_sub), int(n_steps), int(round(eval_start / control_dt)), int(dist_every),
-               int(max_delay), bool(record), initial, allocation=control.get_allocation(allocation),
-               early_stop=bool(early_stop), attitude=attitude, actuator_dynamics=bool(actuator_dynamics))
+               capacity(int(max_delay) + 1) - 1, bool(record), initial, allocation=control.get_allocation(allocation),
+               early_stop=bool(early_stop), attitude=attitude, actuator_dynamics=bool(actuator_dynamics),
+               block_steps=min(BLOCK_STEPS, capacity(n_steps)),
+               n_dist_max=capacity(n_dist, MIN_SEQUENCE) if sequences else 1)
+
+
+MIN_SEQUENCE = 64  # disturbance updates a sequence holds at least (0.64 s at the default 100 Hz)
+
+
+def capacity(n: int, least: int = 1) -> int:
+    """The power of two at or above n (and ``least``): a static length that serves every n up to it."""
+    return max(least, 1 << max(0, int(n) - 1).bit_length())
 
 
 def default_limits(cfg: Configuration, omega_max=D.OMEGA_MAX, angle_max_deg=D.ANGLE_MAX_DEG, dtype=jnp.float32):
@@ -89,4 +104,5 @@ def make_inputs(sim: Sim, maneuver=D.MANEUVER, params: dict | Params | None = No
         limits=default_limits(sim.cfg, omega_max, angle_max_deg, dtype),
         crit=default_criteria(dtype, **(criteria or {})),
         barrier=jnp.bool_(True),
+        span=span(sim, dtype),
     )

@@ -111,17 +111,75 @@ def run_part(cell: dict, start: int, stop: int, batch: int, devices=None):
     return df
 
 
+def program_key(part: Part) -> tuple:
+    """What sets the programs a part flies: its cell's structure (``rollout.structure``), dtype,
+    kappa shape and batch. Parts with equal keys share compiled programs."""
+    cell = part.cell
+    vector = cell.get("mode", "simulate") == "bisect" and cell.get("bisect", {}).get("reading") == "vector"
+    return (core.structure(cell), cell.get("sim", {}).get("dtype"), vector, part.batch)
+
+
+class CompileAhead:
+    """The programs of a list of parts, compiled on spare threads in the order the parts need them
+    (``engine.warm``: compiled, or loaded from the persistent cache), while earlier parts fly:
+    ``wait(part)`` returns once the part's programs are ready. A program that fails to build is left
+    to its part, which raises the error itself."""
+
+    def __init__(self, parts, devices=None, threads: int | None = None):
+        from concurrent.futures import ThreadPoolExecutor
+
+        self.pool = ThreadPoolExecutor(max_workers=threads or usable_cpus(), thread_name_prefix="omnijax-compile")
+        self.futures: dict = {}
+        self.keys: dict = {}
+        for p in parts:
+            try:
+                key = program_key(p)
+            except Exception:  # noqa: BLE001  (an invalid cell: its part reports it)
+                continue
+            self.keys[p.name] = key
+            if key not in self.futures:  # a structure's prelude and flight compile apart, side by side
+                self.futures[key] = [self.pool.submit(_warm, p.cell, p.batch, devices, part)
+                                     for part in ("prelude", "flight")]
+
+    def wait(self, part: Part) -> None:
+        for fut in self.futures.get(self.keys.get(part.name), ()):
+            fut.result()
+
+    def close(self) -> None:
+        for futs in self.futures.values():
+            for fut in futs:
+                fut.cancel()
+        self.pool.shutdown(wait=True)
+
+
+def _warm(cell: dict, batch: int, devices, part: str) -> None:
+    try:
+        core.warm(cell, batch, devices, part)
+    except Exception:  # noqa: BLE001  (the part raises it, with its context)
+        pass
+
+
 class LocalExecutor:
-    """Parts one after the other, each sharded over this process's devices."""
+    """Parts one after the other, each sharded over this process's devices; the programs of the
+    parts to come compile meanwhile on spare threads (``CompileAhead``)."""
 
     name = "local"
 
-    def __init__(self, devices=None):
-        self.devices = devices
+    def __init__(self, devices=None, ahead: bool = True):
+        self.devices, self.ahead = devices, ahead
 
     def map(self, parts):
-        for p in parts:
-            yield p, run_part(p.cell, p.start, p.stop, p.batch, self.devices)
+        parts = list(parts)
+        host_device_flags()
+        ahead = CompileAhead(parts, self.devices) if self.ahead and parts else None
+        try:
+            for p in parts:
+                if ahead is not None:
+                    ahead.wait(p)
+                yield p, run_part(p.cell, p.start, p.stop, p.batch, self.devices)
+        finally:
+            if ahead is not None:
+                ahead.close()
 
     def close(self):
         pass
