@@ -21,7 +21,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from omnijax import bisect, compiled, engine, metrics, perturbations, rollout, runner
+from omnijax import bisect, engine, metrics, perturbations, rollout, runner
 
 # bldc_error draws differ (random signs and sizes); at kappa = 1 most diverge, at 30 some pass.
 CELL = dict(config="hedral", controller="smc", maneuver="m3", params={}, gains={}, seed=0,
@@ -52,7 +52,7 @@ def assert_same(a: dict, b: dict, cols=None, where=None):
 
 def test_decided_draws_stop_and_pass_flags_do_not_change():
     sim, inputs = engine.build(CELL)
-    assert sim.early_stop and sim.n_steps % min(rollout.BLOCK_STEPS, sim.n_steps) == 0
+    assert sim.early_stop and sim.n_steps % sim.block_steps == 0
     crit = bisect.PassCriterion()
     base = bisect.baseline(sim, inputs, 0, 1.0, chunk=2)
     bounds = crit.bounds(base)
@@ -71,34 +71,30 @@ def test_decided_draws_stop_and_pass_flags_do_not_change():
     assert stopped > 0, "no draw was stopped on the criterion: the test does not exercise early stopping"
 
 
-def test_the_last_blocks_tail_changes_nothing(monkeypatch):
+def test_the_last_blocks_tail_changes_nothing():
     """A flight that is not a whole number of blocks: the steps past its end (the last block's
     tail) keep every draw's carry as it was (``rollout.control_step``: no draw is alive in them).
     Reference: the same flight in blocks that divide it (no tail), with early stopping and
     without; draws that fly to the end (kappa 5) and draws that fail (kappa 1: the bldc_error
     draws diverge) both checked."""
     sim, inputs = engine.build({**CELL, "sim": {**CELL["sim"], "duration": 1.2, "eval_start": 0.2}})
-    # at most 90 steps per block: seven blocks of 86, the last with a tail of 2; of 200: no tail
+    # blocks of 90 steps: seven, the last with a tail of 30 steps past the flight; of 200: no tail
     assert sim.n_steps == 600
     statuses, blocks, tails = set(), (90, 200), {}
-    try:
-        for kappa in (1.0, 5.0):
-            rows = {}
-            for block in blocks:
-                monkeypatch.setattr(rollout, "BLOCK_STEPS", block)
-                steps, n_blocks = rollout.blocks(sim)
-                tails[block] = steps * n_blocks - sim.n_steps
-                compiled.clear()  # the block length is read when the rollout is traced
-                for early in (True, False):
-                    rows[block, early] = runner.run_draws(sim._replace(early_stop=early), inputs, 0, np.arange(N),
-                                                          kappa=kappa, chunk=N)
-            ref = rows[200, False]
-            statuses |= set(ref["status"].tolist())
-            for r in rows.values():
-                assert_same(r, ref)
-    finally:
-        compiled.clear()  # no program of another block length is left for later tests, pass or fail
-    assert tails == {90: 2, 200: 0}
+    for kappa in (1.0, 5.0):
+        rows = {}
+        for block in blocks:
+            blocked = sim._replace(block_steps=block)  # a static length: its own program
+            steps, n_blocks = rollout.blocks(blocked, blocked.n_steps)
+            tails[block] = steps * n_blocks - sim.n_steps
+            for early in (True, False):
+                rows[block, early] = runner.run_draws(blocked._replace(early_stop=early), inputs, 0, np.arange(N),
+                                                      kappa=kappa, chunk=N)
+        ref = rows[200, False]
+        statuses |= set(ref["status"].tolist())
+        for r in rows.values():
+            assert_same(r, ref)
+    assert tails == {90: 30, 200: 0}
     assert metrics.OK in statuses and len(statuses) > 1, "the tail of a flying and of a failed draw both checked"
 
 

@@ -153,7 +153,7 @@ def test_random_disturbance_range_mean_and_rate():
     resultant = np.hypot(xi[:, 0], xi[:, 1])
     assert resultant.min() >= 0.05 - 1e-4 and resultant.max() <= 0.10 + 1e-4
     # a_d is held for 10 plant steps (100 Hz) and is redrawn at each 10th step
-    a = np.stack([np.asarray(rollout.disturbance(sim, d, j)) for j in range(40)])
+    a = np.stack([np.asarray(rollout.disturbance(sim, rollout.span(sim), d, j)) for j in range(40)])
     assert np.all(a[:, 2:] == 0)
     for blk in range(4):
         assert np.all(a[blk * 10:(blk + 1) * 10] == a[blk * 10])
