@@ -10,11 +10,12 @@ gyroscopic reaction). Every setting is a traced array; a neutral setting (tau = 
 delay = 0, r = inf, gain = 1, offset = 0, bounds = +-inf) is exact pass-through, so one
 compiled rollout serves every actuator perturbation.
 """
+import math
 from typing import NamedTuple
 
 import jax.numpy as jnp
 
-from . import elementary, fusion
+from . import defaults as D, elementary, fusion
 
 
 class ActuatorParams(NamedTuple):
@@ -38,6 +39,17 @@ def channels(v) -> tuple:
     if isinstance(v, ActuatorParams):
         return tuple(ActuatorParams(*fields) for fields in zip(*(channels(f) for f in v)))
     return tuple(v[i] for i in range(v.shape[-1]))
+
+
+def default_limits(cfg, omega_max=D.OMEGA_MAX, angle_max_deg=D.ANGLE_MAX_DEG, dtype=jnp.float32):
+    """The bounds (lo, hi) (nu,) of a ``configs.Configuration``'s channels: omega in [0, omega_max]
+    (rad/s), |angle| <= angle_max (deg, returned in rad); None: unbounded."""
+    om = math.inf if omega_max is None else float(omega_max)
+    an = math.inf if angle_max_deg is None else math.radians(float(angle_max_deg))
+    n, ns = cfg.n_rotors, cfg.n_servos
+    lo = jnp.asarray([0.0] * n + [-an] * ns, dtype)
+    hi = jnp.asarray([om] * n + [an] * ns, dtype)
+    return lo, hi
 
 
 def init(a: ActuatorParams, u0, max_delay: int) -> ActuatorState:

@@ -13,8 +13,8 @@ import numpy as np
 import pandas as pd
 
 from . import metrics, perturbations, precision, runner, setup
-from .cell import Cell
 from .params import PAPER
+from .settings import Cell
 
 
 def build(cell: Cell | dict):

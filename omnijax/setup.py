@@ -9,8 +9,8 @@ import math
 import jax.numpy as jnp
 
 from . import configs, control, defaults as D, perturbations, precision, trajectories
+from .actuators import default_limits
 from .attitude import ATTITUDES
-from .configs import Configuration
 from .params import Params, default_params, validate
 from .rollout import INITIAL_STATES, CellInputs, Criteria, Sim
 
@@ -48,16 +48,6 @@ def make_sim(config, controller, duration=D.DURATION, dt=D.DT, control_dt=D.CONT
     return Sim(cfg, kind, float(dt), int(n_sub), int(n_steps), int(round(eval_start / control_dt)), int(dist_every),
                int(max_delay), bool(record), initial, allocation=control.get_allocation(allocation),
                early_stop=bool(early_stop), attitude=attitude, actuator_dynamics=bool(actuator_dynamics))
-
-
-def default_limits(cfg: Configuration, omega_max=D.OMEGA_MAX, angle_max_deg=D.ANGLE_MAX_DEG, dtype=jnp.float32):
-    """Actuator bounds: omega in [0, omega_max] (rad/s), |angle| <= angle_max (deg); None: unbounded."""
-    om = math.inf if omega_max is None else float(omega_max)
-    an = math.inf if angle_max_deg is None else math.radians(float(angle_max_deg))
-    n, ns = cfg.n_rotors, cfg.n_servos
-    lo = jnp.asarray([0.0] * n + [-an] * ns, dtype)
-    hi = jnp.asarray([om] * n + [an] * ns, dtype)
-    return lo, hi
 
 
 def default_criteria(dtype=jnp.float32, settle_pos=D.SETTLE_POS, settle_att_deg=D.SETTLE_ATT_DEG,

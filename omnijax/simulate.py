@@ -591,14 +591,3 @@ def _text(info, res, title) -> str:
                      + (f" ({rep['note']})" if rep["note"] else ""))
     lines.append(f"wrote {info['timeseries']}" + "".join(f", {p}" for p in info["figures"]))
     return "\n".join(lines)
-
-
-def main(argv=None) -> int:
-    """``python -m omnijax.simulate`` (the same as ``omnijax simulate``)."""
-    from . import cli
-
-    return cli.main(["simulate", *(argv if argv is not None else __import__("sys").argv[1:])])
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

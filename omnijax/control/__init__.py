@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import configs, defaults as D, frames
+from .. import actuators, configs, defaults as D, frames
 from ..params import Params, default_params
 from . import allocation, bounded
 from .bounded import ALLOCATIONS as ALLOCATIONS, get_allocation as get_allocation
@@ -168,9 +168,7 @@ class Controller:
         mod = CONTROLLERS[self.kind]
         g = gains if isinstance(gains, mod.Gains) else make_gains(self.kind, gains, nominal.m.dtype, robust)
         if self.allocation != "min_norm" and limits is None:
-            from ..setup import default_limits
-
-            limits = default_limits(self.cfg, dtype=nominal.m.dtype)
+            limits = actuators.default_limits(self.cfg, dtype=nominal.m.dtype)
         du = None if rates is None else jnp.asarray(rates, nominal.m.dtype) * dt_c
         self.model = control_model(self.cfg, nominal, g, limits, du)
         self.dt_c = dt_c
@@ -188,6 +186,6 @@ def make_controller(kind, cfg, nominal=None, gains=None, robust=True, dt_c=1e-3,
                     limits=None, rates=None, attitude=D.ATTITUDE) -> Controller:
     """Controller ``kind`` ('smc' or 'pid') for configuration ``cfg`` with its nominal model;
     ``allocation`` 'min_norm' (default), 'bounded' or 'bounded_rate' with ``limits`` (lo, hi) (default
-    ``setup.default_limits``) and servo/rotor ``rates`` (nu,) per second (bounded_rate); ``attitude``
+    ``actuators.default_limits``) and servo/rotor ``rates`` (nu,) per second (bounded_rate); ``attitude``
     'euler' (x (12,)) or 'so3' (x = [p, q, p', omega_B] (13,), the controller's SO(3) law)."""
     return Controller(kind, cfg, nominal, gains, robust, dt_c, allocation, limits, rates, attitude)

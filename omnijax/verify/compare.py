@@ -1,7 +1,7 @@
 """Closed-loop comparison: the same SMC (robust term off, k = 0, as the paper's Simscape
 check) flies maneuver 3 on the MuJoCo multibody model and on omnijax's own plant.
 
-Both runs: initial state = reference pose and velocity at t = 0 (``INITIAL``, as omnijax's
+Both runs: initial state = reference pose and velocity at t = 0 (``scenario.INITIAL``, as omnijax's
 rollout; 'rest' starts with zero velocity), the controller at
 every 1 ms step, its output held over the step (zero-order hold), RK4 at 1 ms, float64.
 
@@ -21,7 +21,7 @@ import numpy as np
 
 from .. import configs, precision
 from ..params import default_params
-from . import mujoco_model
+from . import mujoco_model, scenario
 
 
 class Run(NamedTuple):
@@ -42,31 +42,6 @@ class Comparison(NamedTuple):
     seconds: dict  # wall times
 
 
-def _ref_fn():
-    from ..trajectories import reference_fn
-
-    return reference_fn("m3")
-
-
-INITIAL = "reference"  # as omnijax.rollout's default: on x_d(0), x_d'(0); 'rest': zero velocity
-
-
-def _initial_state(ref_fn, initial=None):
-    """x0 at the reference pose of t = 0, with the reference velocity ('reference') or at rest."""
-    initial = INITIAL if initial is None else initial
-    if initial not in ("reference", "rest"):
-        raise ValueError(f"initial = {initial!r}: expected 'reference' or 'rest'")
-    xd, xd_dot, _ = ref_fn(0.0)
-    v0 = np.asarray(xd_dot, dtype=np.float64) if initial == "reference" else np.zeros(6)
-    return np.concatenate([np.asarray(xd, dtype=np.float64), v0])
-
-
-def _controller(cfg, params):
-    from ..control import make_controller
-
-    return make_controller("smc", cfg, params, gains=None, robust=False)
-
-
 @precision.float64
 def run_mujoco(cfg_name, params=None, duration=30.0, dt=1e-3, plant_params=None, **model_kw) -> Run:
     """The SMC (k = 0) flying maneuver 3 on the MuJoCo model. ``plant_params`` (default:
@@ -74,8 +49,8 @@ def run_mujoco(cfg_name, params=None, duration=30.0, dt=1e-3, plant_params=None,
     params = default_params(jnp.float64) if params is None else params
     plant_params = params if plant_params is None else plant_params
     cfg = configs.get_config(cfg_name)
-    ref_fn = _ref_fn()
-    ctrl = _controller(cfg, params)
+    ref_fn = scenario.reference_fn()
+    ctrl = scenario.controller(cfg, params, robust=False)
     plant = mujoco_model.MujocoPlant.create(cfg.name, plant_params, timestep=dt, **model_kw)
 
     @jax.jit
@@ -83,7 +58,7 @@ def run_mujoco(cfg_name, params=None, duration=30.0, dt=1e-3, plant_params=None,
         return ctrl.step(cstate, x, ref_fn(t))
 
     n = int(round(duration / dt))
-    x0 = _initial_state(ref_fn)
+    x0 = scenario.initial_state(ref_fn)
     plant.set_state(x0)
     cstate = ctrl.init()
     xs = np.empty((n + 1, 12))
@@ -111,8 +86,8 @@ def run_omnijax_rollout(cfg_name, params=None, duration=30.0, dt=1e-3) -> Run:
 
     params = default_params(jnp.float64) if params is None else params
     cfg = configs.get_config(cfg_name)
-    ref_fn = _ref_fn()
-    ctrl = _controller(cfg, params)
+    ref_fn = scenario.reference_fn()
+    ctrl = scenario.controller(cfg, params, robust=False)
     n = int(round(duration / dt))
 
     def body(carry, k):
@@ -121,7 +96,7 @@ def run_omnijax_rollout(cfg_name, params=None, duration=30.0, dt=1e-3) -> Run:
         x1 = integrate.rk4_step(lambda y: jnp.concatenate([y[6:12], plant.accelerations(cfg, params, y, u)]), x, dt)
         return (cstate, x1), (x, u)
 
-    x0 = jnp.asarray(_initial_state(ref_fn))
+    x0 = jnp.asarray(scenario.initial_state(ref_fn))
     (_, xn), (xs, us) = jax.jit(lambda c, x: jax.lax.scan(body, (c, x), jnp.arange(n)))(ctrl.init(), x0)
     xs = np.concatenate([np.asarray(xs), np.asarray(xn)[None]])
     us = np.asarray(us)
@@ -168,7 +143,7 @@ def compare(cfg_name="hedral", duration=30.0, dt=1e-3, params=None, omnijax_side
     mj = run_mujoco(cfg.name, params, duration, dt, **model_kw)
     t2 = time.perf_counter()
     mj, oj = _align(mj, oj, dt)
-    ref_fn = _ref_fn()
+    ref_fn = scenario.reference_fn()
     ref = np.stack([np.asarray(ref_fn(t)[0]) for t in mj.t[:: max(1, len(mj.t) // 3000)]])
     dpos = np.linalg.norm(mj.x[:, 0:3] - oj.x[:, 0:3], axis=1)
     datt = np.degrees(np.abs(mj.x[:, 3:6] - oj.x[:, 3:6])).max(axis=1)

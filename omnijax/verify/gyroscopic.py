@@ -27,7 +27,7 @@ import numpy as np
 
 from .. import compiled, configs, precision
 from ..params import Params, default_params
-from . import mujoco_model
+from . import mujoco_model, scenario
 
 TAU = 0.02  # s, lag of the servos and of the BLDCs in this check
 GYRO_MODES = ("full", "no_dh", "off")
@@ -57,26 +57,12 @@ class GyroComparison(NamedTuple):
     seconds: dict
 
 
-def _ref_fn():
-    from ..trajectories import reference_fn
-
-    return reference_fn("m3")
-
-
-def _controller(cfg, params, robust):
-    from ..control import make_controller
-
-    return make_controller("smc", cfg, params, gains=None, robust=robust)
-
-
 def _initial(cfg, params, robust):
     """(x0, y0): on the reference (pose and velocity) of t = 0, as omnijax's rollout; the
     actuator outputs at the first command (so their rates start at zero)."""
-    from .compare import _initial_state
-
-    ref_fn = _ref_fn()
-    x0 = _initial_state(ref_fn)
-    ctrl = _controller(cfg, params, robust)
+    ref_fn = scenario.reference_fn()
+    x0 = scenario.initial_state(ref_fn)
+    ctrl = scenario.controller(cfg, params, robust)
     _, u0 = ctrl.step(ctrl.init(), jnp.asarray(x0), ref_fn(0.0))
     return x0, np.asarray(u0, dtype=np.float64)
 
@@ -87,8 +73,8 @@ def run_mujoco(cfg_name, params=None, duration=10.0, dt=1e-3, tau=TAU, substeps=
     """(a): the SMC on ``SpinningRotorPlant`` (MuJoCo timestep dt / substeps)."""
     params = default_params(jnp.float64) if params is None else params
     cfg = configs.get_config(cfg_name)
-    ref_fn = _ref_fn()
-    ctrl = _controller(cfg, params, robust)
+    ref_fn = scenario.reference_fn()
+    ctrl = scenario.controller(cfg, params, robust)
     mp = mujoco_model.SpinningRotorPlant.create(cfg.name, params, timestep=dt / substeps, spin=spin,
                                                 transverse_inertia=transverse_inertia)
     policy = jax.jit(lambda c, x, t: ctrl.step(c, x, ref_fn(t)))
@@ -153,8 +139,8 @@ def _build_runner(cfg_name, n, dt, tau, substeps, robust, with_gyro, params=None
     'full' (w = 1) and 'no_dh' (w = 0, u_dot = 0 exactly) share one compilation."""
     params = default_params(jnp.float64) if params is None else params
     cfg = configs.get_config(cfg_name)
-    ref_fn = _ref_fn()
-    ctrl = _controller(cfg, params, robust)
+    ref_fn = scenario.reference_fn()
+    ctrl = scenario.controller(cfg, params, robust)
     period = omnijax_period(cfg, params, dt, jnp.asarray(tau), substeps, "full" if with_gyro else "off")
 
     def body(carry, k):
