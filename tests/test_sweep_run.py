@@ -212,7 +212,7 @@ def test_parts_get_one_schema(tmp_path):
                    {"sweep_hash": "h"})
     io.write_table(parts / "c0001-00000.parquet",
                    pd.DataFrame({"cell_id": ["c0001"], "draw": [0], "x": [2.0], "servo_gain_5": [1.5]}))
-    assert io.harmonize(tmp_path) == 1 and io.harmonize(tmp_path) == 0
+    assert len(io.harmonize(tmp_path)) == 1 and io.harmonize(tmp_path) == []
     df = pd.read_parquet(parts)
     assert list(df.columns) == ["cell_id", "draw", "x", "servo_gain_5"]
     assert df.servo_gain_5.isna().tolist() == [True, False] and df.x.tolist() == [1.0, 2.0]

@@ -10,7 +10,10 @@ Everything but the rows starts with '_' (or '.', for temporaries), which pyarrow
 discovery skips: ``pd.read_parquet(DIR)`` reads exactly the rows.
 
 Every file is written to a hidden temporary name in its own folder, fsynced, then renamed
-over its final name (``os.replace``), so a killed run leaves only whole files. Each part
+over its final name (``os.replace``), so a killed run leaves only whole files. The manifest
+records the sha256 of every part written (``checksums``), so a part damaged on disk afterwards
+is found (``check_part``) and flown again on ``--resume``, never merged; parquet's own page
+checksums are written too. Each part
 carries the sweep, its hash, the cell, the draws and the versions in its schema metadata,
 the unit of every column in its field metadata (``units(path)``), the string labels as
 dictionary (pandas categorical) columns with the whole sweep's categories in cell order, and
@@ -20,6 +23,8 @@ null, never inf.
 """
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import hashlib
 import json
 import os
@@ -145,7 +150,57 @@ def write_table(path: Path, df, meta: dict | None = None, categories: dict | Non
                 labels: list | None = None) -> None:
     """A DataFrame as parquet, atomically (see ``rows_table``)."""
     table = df if isinstance(df, pa.Table) else rows_table(df, meta, categories, labels)
-    atomic_write(path, lambda tmp: pq.write_table(table, tmp))
+    atomic_write(path, lambda tmp: pq.write_table(table, tmp, write_page_checksum=True))
+
+
+def checksum(path) -> str:
+    """sha256 (hex) of a file's bytes."""
+    with open(path, "rb") as fh:
+        return hashlib.file_digest(fh, "sha256").hexdigest()
+
+
+def check_part(path, recorded: str | None, cell_id: str, draws: tuple[int, int]) -> str | None:
+    """Why the part file ``path`` cannot be kept (None: it can): its sha256 differs from the one
+    ``recorded`` in the manifest; without one (a run killed between writing the part and recording
+    it, or a folder of an older omnijax), it is read whole (parquet page checksums verified) and its
+    cell, draws and number of rows are checked."""
+    if recorded is not None:
+        return None if checksum(path) == recorded else "its sha256 differs from the one in the manifest"
+    try:
+        n = pq.read_table(path, page_checksum_verification=True).num_rows
+        meta = part_metadata(path)
+        found = (meta["cell"]["cell_id"], tuple(meta["draws"]), n)
+    except (OSError, ValueError, KeyError, TypeError, pa.ArrowException) as err:
+        return f"it cannot be read ({type(err).__name__}: {err})"
+    want = (cell_id, tuple(draws), draws[1] - draws[0])
+    return None if found == want else f"it holds (cell, draws, rows) {found}, expected {want}"
+
+
+@contextlib.contextmanager
+def _locked(folder: Path):
+    """An exclusive lock (flock) on ``folder``, released when the block ends or the process dies."""
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)
+
+
+def update_manifest(folder: Path, man: dict, add: dict | None = None, drop=(), complete: bool = False) -> dict:
+    """Write the manifest ``man`` of ``folder`` with its part checksums: those already recorded for
+    the same sweep, plus ``add`` ({part: sha256}), less ``drop``; under a lock on ``DIR/parts``, as
+    the shards of one sweep write it concurrently. Returns what was written."""
+    folder = Path(folder)
+    with _locked(folder / PARTS):
+        cur = read_manifest(folder)
+        sums = dict(cur.get("checksums") or {}) if cur and cur["hash"] == man["hash"] else {}
+        sums.update(add or {})
+        for name in drop:
+            sums.pop(name, None)
+        new = {**man, "checksums": dict(sorted(sums.items())), "complete": bool(complete)}
+        write_json(folder / MANIFEST, new)
+    return new
 
 
 def part_metadata(path) -> dict:
@@ -197,23 +252,23 @@ def _conform(table: pa.Table, unified: pa.Schema) -> pa.Table:
     return pa.Table.from_arrays(cols, schema=unified)
 
 
-def harmonize(folder: Path) -> int:
+def harmonize(folder: Path) -> list[Path]:
     """Give every part the union of all parts' columns (nulls where absent), so a plain
-    ``pd.read_parquet(DIR/parts)`` sees every column; returns the number of parts rewritten."""
+    ``pd.read_parquet(DIR/parts)`` sees every column; returns the parts rewritten."""
     files = part_files(folder)
     if not files:
-        return 0
+        return []
     unified = _unified(files).remove_metadata()
-    n = 0
+    out = []
     for f in files:
         schema = pq.read_schema(f)
         if set(schema.names) == set(unified.names):
             continue
         meta = {k: v for k, v in (schema.metadata or {}).items() if k != b"pandas"}
-        out = _conform(pq.read_table(f), unified).replace_schema_metadata(meta)
-        atomic_write(f, lambda tmp, out=out: pq.write_table(out, tmp))
-        n += 1
-    return n
+        t = _conform(pq.read_table(f), unified).replace_schema_metadata(meta)
+        atomic_write(f, lambda tmp, t=t: pq.write_table(t, tmp, write_page_checksum=True))
+        out.append(f)
+    return out
 
 
 def frame(tables, manifest: dict | None = None):

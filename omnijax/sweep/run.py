@@ -21,6 +21,7 @@ parts already written; the shard that finds every part written marks the folder 
 """
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import os
 import re
@@ -183,15 +184,22 @@ def run(sweep: dict, source: str = "<sweep>", out=None, resume=False, force=Fals
     if old and old.get("omnijax_version") != man["omnijax_version"]:
         stream.write(f"warning: resuming parts written by omnijax {old.get('omnijax_version')} with "
                      f"{man['omnijax_version']}\n")
-    if shard is None or not (folder / io.MANIFEST).exists():
-        io.write_json(folder / io.MANIFEST, man)
-    done = {p.name for p in io.part_files(folder)}
+    done, adopted, bad = _kept_parts(folder, prep.mine, old)
+    writing = _writing(folder, prep.parts, names)
+    with writing("the manifest"):
+        for name, why in bad.items():
+            stream.write(f"warning: {folder / io.PARTS / name}: {why}; removed, flown again\n")
+            (folder / io.PARTS / name).unlink()
+        io.update_manifest(folder, man, adopted, drop=bad)
     todo = [p for p in prep.mine if p.name not in done]
     executor = LocalExecutor() if executor is None else executor
     bar = Progress(len(prep.mine), done=len(prep.mine) - len(todo), enabled=progress, stream=stream)
     try:
         for part, df in executor.map(todo):
-            io.write_table(folder / io.PARTS / part.name, prep.table(part, df, man))
+            path = folder / io.PARTS / part.name
+            with writing(f"the part {part.name}"):
+                io.write_table(path, prep.table(part, df, man))
+                io.update_manifest(folder, man, {part.name: io.checksum(path)})
             bar.update()
     finally:
         bar.close()
@@ -200,9 +208,46 @@ def run(sweep: dict, source: str = "<sweep>", out=None, resume=False, force=Fals
         stats.update(parts_total=len(prep.parts), parts_shard=len(prep.mine), parts_run=len(todo),
                      parts_present=len(present & {p.name for p in prep.parts}))
     if present >= {p.name for p in prep.parts}:
-        io.harmonize(folder)
-        io.write_json(folder / io.MANIFEST, {**man, "complete": True})
+        with writing("the finished folder"):
+            rewritten = io.harmonize(folder)
+            io.update_manifest(folder, man, {p.name: io.checksum(p) for p in rewritten}, complete=True)
     return folder
+
+
+def _kept_parts(folder: Path, mine: list[Part], old: dict | None) -> tuple[set, dict, dict]:
+    """Of this run's parts already in the folder: (the names of those kept, {name: sha256} of the
+    kept ones the manifest did not record yet, {name: why} of those damaged on disk: ``io.check_part``)."""
+    sums = (old or {}).get("checksums") or {}
+    on_disk = {p.name: p for p in io.part_files(folder)}
+    kept, adopted, bad = set(), {}, {}
+    for part in (p for p in mine if p.name in on_disk):
+        path, recorded = on_disk[part.name], sums.get(part.name)
+        why = io.check_part(path, recorded, part.cell["cell_id"], (part.start, part.stop))
+        if why is not None:
+            bad[part.name] = why
+            continue
+        kept.add(part.name)
+        if recorded is None:
+            adopted[part.name] = io.checksum(path)
+    return kept, adopted, bad
+
+
+def _writing(folder: Path, parts: list[Part], names):
+    """A context manager for one write: an OSError (a read-only or full disk) becomes a SweepError
+    naming what was written and how many parts are kept."""
+    every = {p.name for p in parts}
+
+    @contextlib.contextmanager
+    def writing(what: str):
+        try:
+            yield
+        except OSError as err:
+            n = len({p.name for p in io.part_files(folder)} & every)
+            raise SweepError(f"{folder}: cannot write {what}: {err.strerror or err}; the {n} of {len(every)} parts "
+                             f"written are kept: make room (or make the folder writable) and run again with "
+                             f"{names['resume']}") from None
+
+    return writing
 
 
 def collect(sweep: dict, source: str = "<sweep>", executor=None, progress=True, stream=None, shard=None):
