@@ -64,3 +64,40 @@ def test_unreachable_scheduler_is_one_clear_error(tmp_path):
         sweep.DaskExecutor("tcp://127.0.0.1:9", timeout=1)
     with pytest.raises(SweepError, match="one of the two"):
         sweep.DaskExecutor()
+
+
+def test_a_worker_killed_in_a_part_is_retried_to_the_same_rows(tmp_path, monkeypatch):
+    """The worker process is SIGKILLed inside its first part (the task running, its rows not yet
+    computed: a new worker's first part traces its rollout again, so dying later costs seconds and
+    tests nothing more): its nanny starts a new worker, the scheduler gives it the part again, and
+    the rows equal a local run's."""
+    import os
+    import signal
+
+    for key, value in (("JAX_ENABLE_X64", "1"), ("JAX_NUMPY_RANK_PROMOTION", "raise")):
+        monkeypatch.setenv(key, value)  # the workers' jax as this process's (conftest): the same programs
+    src = tmp_path / "tiny.yaml"
+    src.write_text(textwrap.dedent(TINY))
+    sw = sweep.load(src)
+    local = sweep.run(sw, str(src), out=tmp_path / "local", progress=False)
+    marker = tmp_path / "killed"
+
+    def arm():  # on the worker: its next part dies (a new worker process is not armed)
+        from omnijax.sweep import executors as ex
+
+        def run_rows(cell, draws, **kw):
+            marker.write_text(json.dumps({"pid": os.getpid(), "cell": cell["cell_id"], "draws": len(draws)}))
+            os.kill(os.getpid(), signal.SIGKILL)
+
+        ex.core.run_rows = run_rows
+        return os.getpid()
+
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, protocol="tcp", host="127.0.0.1",
+                                  dashboard_address=None) as c, distributed.Client(c) as client:
+        (armed,) = client.run(arm).values()
+        out = sweep.run(sw, str(src), out=tmp_path / "dask", executor=sweep.DaskExecutor(client), progress=False)
+        (after,) = client.run(os.getpid).values()
+    killed = json.loads(marker.read_text())
+    assert killed["pid"] == armed != after and killed["cell"] == "c0000"
+    pd.testing.assert_frame_equal(rows(out), rows(local))
+    assert len(rows(out)) == 10
