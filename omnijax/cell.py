@@ -4,7 +4,10 @@ The front door asks this module, and nothing else of the core, for
 
 - names: ``configurations()``, ``controllers()``, ``maneuvers()``, ``maneuver_kinds()``,
   ``perturbation_kinds()``, ``allocations()``, ``attitudes()``, ``initial_states()``, ``dtypes()``,
-  ``readings()``, ``param_names()``, ``param_values()``;
+  ``readings()``, ``param_names()``, ``param_values()``; the units of the registered columns,
+  ``column_units()``;
+- plug-ins: the installed ones (``omnijax.plugins``) are imported before any name is given, and
+  ``plugins(modules)`` imports those a sweep names;
 - defaults: the tables of ``omnijax.defaults`` (``SIM``, ``LIMITS``, ``CRITERIA``, ``PASS``,
   ``BISECT``, ``SENSITIVITY``, ``AXES``, ...), re-exported;
 - validation: ``configuration``, ``controller``, ``maneuver``, ``params``, ``perturbation_set``,
@@ -17,7 +20,7 @@ This module imports the core lazily: importing the front door does not start jax
 """
 from __future__ import annotations
 
-from . import defaults as D
+from . import defaults as D, plugins as P
 from .settings import (
     MODES as MODES,
     BisectSettings as BisectSettings,
@@ -31,6 +34,7 @@ from .settings import (
 # The defaults, re-exported (the values live in omnijax.defaults only).
 SIM, LIMITS, CRITERIA, PASS, BISECT, SENSITIVITY = D.SIM, D.LIMITS, D.CRITERIA, D.PASS, D.BISECT, D.SENSITIVITY
 AXES, SEED, DRAWS, CHUNK, MODE = D.AXES, D.SEED, D.DRAWS, D.CHUNK, D.MODE
+PLUGIN_MODULE_RE = P.MODULE_RE  # what a sweep's ``plugins`` entry looks like (a dotted module name)
 
 
 # --- names ---------------------------------------------------------------------------------------
@@ -38,12 +42,14 @@ AXES, SEED, DRAWS, CHUNK, MODE = D.AXES, D.SEED, D.DRAWS, D.CHUNK, D.MODE
 def configurations() -> list[str]:
     from . import configs
 
+    P.load_installed()
     return sorted(configs.CONFIGS)
 
 
 def controllers() -> list[str]:
     from . import control
 
+    P.load_installed()
     return sorted(control.CONTROLLERS)
 
 
@@ -65,6 +71,7 @@ def perturbation_kinds() -> dict:
     """{kind: (doc, unit, {option: (default, allowed values or None for a number)})}."""
     from . import perturbations
 
+    P.load_installed()
     return {name: (k.doc, k.unit, {opt: (v, perturbations._choices(name, opt)) for opt, v in k.options.items()})
             for name, k in perturbations.KINDS.items()}
 
@@ -111,18 +118,37 @@ def param_values() -> dict:
     return dict(PAPER)
 
 
+def column_units() -> dict:
+    """{column: unit} of the registered perturbation kinds (``{kind}_value``) and of the registered
+    metrics that declare a unit."""
+    from . import metrics, perturbations
+
+    P.load_installed()
+    out = {f"{n}_value": perturbations.KINDS[n].unit for n in perturbations.NAMES[len(perturbations.BUILT_IN):]}
+    out.update({n: m.unit for n, m in metrics.EXTRA.items() if m.unit})
+    return out
+
+
 # --- validation ----------------------------------------------------------------------------------
+
+def plugins(modules, where: str = "plugins") -> list[str]:
+    """Import the installed plug-ins and the modules a sweep names (``omnijax.plugins``)."""
+    P.load_installed()
+    return P.load(modules, where)
+
 
 def configuration(name: str) -> str:
     """The canonical name of a configuration ('Tilt-Hedral' -> 'tilt_hedral')."""
     from . import configs
 
+    P.load_installed()
     return configs.get_config(name).name
 
 
 def controller(name: str) -> str:
     from . import control
 
+    P.load_installed()
     return control.get_controller(name)
 
 
@@ -148,6 +174,7 @@ def perturbation_set(specs, where: str = "perturbations", e_nominal: float | Non
     from . import perturbations
     from .params import PAPER
 
+    P.load_installed()
     return perturbations.normalize(specs, where, PAPER["e"] if e_nominal is None else e_nominal)
 
 
@@ -162,6 +189,7 @@ def has_robust_gain(name: str) -> bool:
     """Whether controller ``name`` declares a robust gain (the one kappa scales)."""
     from . import control
 
+    P.load_installed()
     return control.robust_gain(name) is not None
 
 
@@ -169,6 +197,7 @@ def require_robust_gain(name: str) -> None:
     """Refuse a controller without a robust gain to bisect (ValueError naming it and why)."""
     from .bisect import require_robust_gain
 
+    P.load_installed()
     require_robust_gain(name)
 
 

@@ -12,15 +12,18 @@ from dataclasses import asdict
 import numpy as np
 import pandas as pd
 
-from . import metrics, perturbations, precision, runner, setup
+from . import metrics, perturbations, plugins, precision, runner, setup
 from .params import PAPER
 from .settings import Cell
 
 
 def build(cell: Cell | dict):
-    """(Sim, CellInputs) of a cell; raises ValueError with what is wrong. A float64 cell must be
-    built inside ``precision.x64()`` (``run_chunk`` does)."""
+    """(Sim, CellInputs) of a cell, its plug-ins imported first (a Dask worker's process too);
+    raises ValueError with what is wrong. A float64 cell must be built inside ``precision.x64()``
+    (``run_chunk`` does)."""
     cell = Cell.from_dict(cell)
+    plugins.load_installed()
+    plugins.load(list(cell.plugins))
     sim_opts = asdict(cell.sim)
     dtype = setup.DTYPES.get(sim_opts.pop("dtype"))
     if dtype is None:

@@ -69,11 +69,13 @@ class Step(NamedTuple):
 class Metric(NamedTuple):
     """A registered metric (one file, docs/EXTENDING.md): ``init(dtype)`` its state (a pytree),
     ``accumulate(state, step: Step)`` once per control step, ``finish(state, n_eval)`` a scalar
-    (n_eval: control steps in the evaluation window). A whole-flight column: NaN for a failed draw."""
+    (n_eval: control steps in the evaluation window). A whole-flight column: NaN for a failed draw.
+    ``unit`` ('m', 'deg', '1': dimensionless) goes into the parquet metadata of its column."""
 
     init: Callable
     accumulate: Callable
     finish: Callable
+    unit: str | None = None
 
 
 EXTRA: dict = {}  # name -> Metric, in registration order
@@ -83,7 +85,7 @@ def register(name: str, metric: Metric) -> Metric:
     """Add a metric column computed by every rollout compiled from now on."""
     if name in EXTRA or name in WHOLE_FLIGHT or name in ("status", "kappa", "flown_time", "fail_time"):
         raise ValueError(f"a metric named {name!r} already exists")
-    if not all(callable(f) for f in metric):
+    if not all(callable(f) for f in metric[:3]):
         raise ValueError(f"metric {name!r}: init, accumulate and finish must be functions")
     EXTRA[name] = metric
     from . import compiled

@@ -86,7 +86,8 @@ def _section(cls, given, name):
 class Cell:
     """One cell: configuration, controller, maneuver (name or mapping), parameter and gain
     overrides, perturbation specs, sections (sim, limits, criteria; bisect and pass in bisect
-    mode, sensitivity and pass in sensitivity mode), kappa, seed, and the labels of its rows."""
+    mode, sensitivity and pass in sensitivity mode), kappa, seed, the labels of its rows and the
+    plug-in modules it needs."""
 
     config: str
     controller: str = D.CONTROLLER
@@ -105,6 +106,7 @@ class Cell:
     seed: int = D.SEED
     labels: dict = field(default_factory=dict)
     cell_id: str | None = None
+    plugins: tuple = ()  # modules to import before the cell is built (``omnijax.plugins``)
 
     @classmethod
     def from_dict(cls, d: dict) -> Cell:
@@ -117,8 +119,9 @@ class Cell:
         if d.get("mode", D.MODE) not in MODES:
             raise ValueError(f"mode: expected one of {list(MODES)}, got {d['mode']!r}")
         out = {"pass_criterion": dict(d.pop("pass", None) or {})}
-        if "perturbations" in d:
-            out["perturbations"] = tuple(d.pop("perturbations") or ())
+        for key in ("perturbations", "plugins"):
+            if key in d:
+                out[key] = tuple(d.pop(key) or ())
         for key, sec in _SECTIONS.items():
             if key in d:
                 given = d.pop(key)
@@ -137,4 +140,5 @@ class Cell:
         d = asdict(self)
         d["pass"] = d.pop("pass_criterion")
         d["perturbations"] = list(self.perturbations)
+        d["plugins"] = list(self.plugins)
         return d

@@ -123,6 +123,8 @@ def cells(sweep: dict) -> list[dict]:
                     params=v["params"], gains=v["gains"], perturbations=v["perturbations"],
                     limits=sweep["limits"], sim=sweep["sim"], criteria=sweep["criteria"], mode=sweep["mode"],
                     seed=sweep["seed"], labels=labels)
+        if sweep.get("plugins"):
+            cell["plugins"] = sweep["plugins"]
         if sweep["mode"] == "bisect":
             cell.update({"bisect": sweep["bisect"], "pass": sweep["pass"]})
         else:

@@ -34,6 +34,7 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from .. import cell as core
 from .schema import SweepError
 
 MANIFEST = "_sweep.json"
@@ -59,10 +60,13 @@ UNIT_PATTERNS = ((re.compile(r"(bldc|servo)_gain_\d+"), "1"), (re.compile(r"serv
 NULL_IF_INF = ("fail_time",)  # inf there means "did not happen": stored as null
 
 
-def unit(column: str) -> str | None:
-    """The unit of a row column ('m', 'deg', '1' for dimensionless), None if unknown."""
+def unit(column: str, registered: dict | None = None) -> str | None:
+    """The unit of a row column ('m', 'deg', '1' for dimensionless), None if unknown;
+    ``registered``: the units of the registered kinds and metrics (``cell.column_units``)."""
     if column in UNITS:
         return UNITS[column]
+    if registered and column in registered:
+        return registered[column]
     if column.endswith("_flown"):  # the same metric over the part of the flight flown
         return UNITS.get(column[:-6])
     return next((u for pat, u in UNIT_PATTERNS if pat.fullmatch(column)), None)
@@ -137,9 +141,10 @@ def rows_table(df, meta: dict | None = None, categories: dict | None = None, lab
         if col in df.columns:
             df[col] = df[col].where(np.isfinite(df[col].to_numpy(dtype=float)))
     table = pa.Table.from_pandas(df, preserve_index=False)
-    fields = [f.with_metadata({"unit": unit(f.name)}) if unit(f.name) else f for f in table.schema]
+    registered = core.column_units()
+    col_units = {f.name: u for f in table.schema if (u := unit(f.name, registered))}
+    fields = [f.with_metadata({"unit": col_units[f.name]}) if f.name in col_units else f for f in table.schema]
     table = table.cast(pa.schema(fields, metadata=table.schema.metadata))
-    col_units = {f.name: unit(f.name) for f in table.schema if unit(f.name)}
     attrs = {"labels": list(labels or []), "units": col_units}
     extra = {f"omnijax.{k}".encode(): json.dumps(v).encode() for k, v in (meta or {}).items()}
     extra[b"PANDAS_ATTRS"] = json.dumps(attrs).encode()

@@ -96,6 +96,9 @@ def schema() -> dict:
     props = {
         "name": {"type": "string", "pattern": sw.NAME_RE.pattern, "description": "names the sweep and its folder"},
         "description": {"type": "string"},
+        "plugins": {"type": "array", "items": {"type": "string", "pattern": core.PLUGIN_MODULE_RE.pattern},
+                    "description": "modules to import first: they register airframes, controllers, perturbation "
+                                   "kinds or metrics (installed plug-ins are imported without this)"},
         "seed": {"type": "integer", "minimum": 0, "default": 0},
         "draws": {"type": "integer", "minimum": 1, "default": 1, "description": "Monte Carlo draws per cell"},
         "chunk": {"type": "integer", "minimum": 1, "default": 256, "description": "draws per part file"},

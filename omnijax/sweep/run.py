@@ -29,6 +29,7 @@ import shutil
 import sys
 from pathlib import Path
 
+from .. import cell as core
 from . import expand, io
 from .executors import LocalExecutor, Part
 from .progress import Progress
@@ -142,8 +143,8 @@ def manifest(sweep: dict, h: str, source: str, cells: list[dict], total: int, ol
     return dict(format=1, name=sweep["name"], hash=h, source=source,
                 created=(old or {}).get("created", now), updated=now, omnijax_version=v["omnijax"],
                 jax_version=v["jax"], cells=len(cells), draws=sweep["draws"], parts=total, complete=False,
-                labels=labels, label_columns=labels, categories=expand.categories(cells), units=dict(io.UNITS),
-                sweep=sweep)
+                labels=labels, label_columns=labels, categories=expand.categories(cells),
+                units={**io.UNITS, **core.column_units()}, sweep=sweep)
 
 
 class Prepared:

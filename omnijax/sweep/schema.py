@@ -307,8 +307,8 @@ def _check_modes(source, raw, sweep):
     sweep["draws"] = rows
 
 
-TOP = ("name", "description", "seed", "draws", "chunk", "mode", "sim", "limits", "criteria", "pass", "bisect",
-       "sensitivity", "grid", "zip", "output", "report")
+TOP = ("name", "description", "plugins", "seed", "draws", "chunk", "mode", "sim", "limits", "criteria", "pass",
+       "bisect", "sensitivity", "grid", "zip", "output", "report")
 
 
 def check(raw: dict, source: str = "<sweep>") -> dict:
@@ -322,6 +322,10 @@ def check(raw: dict, source: str = "<sweep>") -> dict:
     desc = raw.get("description", "")
     if not isinstance(desc, str):
         _fail(source, "description", f"expected a string, got {_kind(desc)}")
+    try:  # first: the names below may come from a plug-in
+        plugins = core.plugins(raw.get("plugins", []))
+    except ValueError as err:
+        _fail(source, "", str(err))
     mode = _choice(source, "mode", raw.get("mode", core.MODE), MODES)
     out = dict(name=name, description=desc, mode=mode,
                seed=_number(source, "seed", raw.get("seed", core.SEED), lo=0, integer=True),
@@ -352,6 +356,8 @@ def check(raw: dict, source: str = "<sweep>") -> dict:
     rep = _mapping(source, "report", raw.get("report") or {}, ["table"])
     default_table = {"bisect": "uif", "sensitivity": "sensitivity"}.get(mode, "metrics")
     out["report"] = {"table": _choice(source, "report.table", rep.get("table", default_table), TABLES)}
+    if plugins:  # absent when none: the hashes of sweeps without plug-ins stay as they were
+        out["plugins"] = plugins
     return out
 
 
