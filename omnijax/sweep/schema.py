@@ -60,7 +60,8 @@ def _mapping(source, path, v, allowed=None):
             if key not in allowed:
                 near = difflib.get_close_matches(str(key), list(allowed), n=1)
                 hint = f" (did you mean {near[0]!r}?)" if near else ""
-                _fail(source, f"{path}.{key}" if path else str(key),
+                shown = key if isinstance(key, str) and key.isprintable() and key.strip() else repr(key)
+                _fail(source, f"{path}.{shown}" if path else shown,
                       f"unknown key{hint}; expected one of {list(allowed)}")
     return v
 
@@ -100,6 +101,9 @@ def read(path) -> dict:
         tag = re.search(r"tag '([^']*)'", str(err.problem))
         _fail(source, where, f"YAML tag {tag.group(1) if tag else ''!r} is not allowed; sweep files hold plain "
                              "YAML only (mappings, lists, strings, numbers; no object tags)")
+    except yaml.reader.ReaderError as err:  # a character YAML does not allow (its message spans lines)
+        char = f"#x{err.character:04x}" if isinstance(err.character, int) else repr(err.character)
+        _fail(source, f"character {err.position + 1}", f"not valid YAML: {err.reason} ({char})")
     except yaml.YAMLError as err:
         mark = getattr(err, "problem_mark", None)
         where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else ""
