@@ -165,3 +165,24 @@ def test_a_part_of_another_cell_or_draws_is_not_kept(done, tmp_path):
     assert io.check_part(part, None, "c0001", (2, 4)) == (
         "it holds (cell, draws, rows) ('c0000', (2, 4), 2), expected ('c0001', (2, 4), 2)")
     assert io.check_part(part, io.checksum(part), "c0001", (0, 0)) is None  # a recorded sha256 is the check
+
+
+def test_checksums_are_recorded_in_batches(done, tmp_path, monkeypatch):
+    """The manifest is rewritten at most every RECORD_EVERY_S, not once per part; what a batch
+    holds is written when the run ends."""
+    import importlib
+
+    run_module = importlib.import_module("omnijax.sweep.run")  # omnijax.sweep.run is also the function
+    sw, src, folder, df = done
+    out = tmp_path / "batched"
+    shutil.copytree(folder, out)
+    for name in ALL[3:]:
+        (out / "parts" / name).unlink()
+    calls, real = [], io.update_manifest
+    monkeypatch.setattr(io, "update_manifest", lambda f, man, add=None, **kw: calls.append(sorted(add or {}))
+                        or real(f, man, add, **kw))
+    monkeypatch.setattr(run_module, "RECORD_EVERY_S", 1e9)
+    sweep.run(sw, src, out=out, resume=True, progress=False)
+    assert calls == [[], ALL[3:], []]  # the start, the three new parts at once, the finished folder
+    assert_recorded(out)
+    pd.testing.assert_frame_equal(rows(out), df)

@@ -7,6 +7,11 @@ of another sweep, or a non-empty folder that is no results folder, needs ``force
 ``force`` only omnijax's own files are removed. A resumed run gives the same rows as an
 uninterrupted one, because each draw's randomness depends only on (seed, draw index).
 
+The manifest records every part's sha256 (every ``RECORD_EVERY_S`` and when the run ends,
+however it ends); a resumed run keeps only the parts that pass ``io.check_part`` and flies the
+others again. A write that fails (a full disk, a read-only folder) is one ``SweepError`` that
+names the file and keeps the parts written.
+
 Where a sweep may write: the folder named by the sweep's own ``output`` must lie inside the
 working directory once ``..`` and symlinks are resolved (a sweep file received from someone
 else cannot create folders elsewhere); an ``out`` given by the caller (``--out``) may point
@@ -27,6 +32,7 @@ import os
 import re
 import shutil
 import sys
+import time
 from pathlib import Path
 
 from .. import cell as core
@@ -37,6 +43,7 @@ from .schema import SweepError
 
 OWN_FILES = (io.REPORT, io.TABLE)
 OPTION_NAMES = {"out": "--out", "resume": "--resume", "force": "--force"}  # named in refusals (the API: its own)
+RECORD_EVERY_S = 2.0  # the manifest records the new parts' checksums at most this often (and at the end)
 
 
 def plan(sweep: dict, cells: list[dict]) -> list[Part]:
@@ -195,15 +202,22 @@ def run(sweep: dict, source: str = "<sweep>", out=None, resume=False, force=Fals
     todo = [p for p in prep.mine if p.name not in done]
     executor = LocalExecutor() if executor is None else executor
     bar = Progress(len(prep.mine), done=len(prep.mine) - len(todo), enabled=progress, stream=stream)
+    unrecorded, recorded_at = {}, time.monotonic()  # checksums not yet in the manifest
     try:
         for part, df in executor.map(todo):
             path = folder / io.PARTS / part.name
             with writing(f"the part {part.name}"):
                 io.write_table(path, prep.table(part, df, man))
-                io.update_manifest(folder, man, {part.name: io.checksum(path)})
+                unrecorded[part.name] = io.checksum(path)
+                if time.monotonic() - recorded_at >= RECORD_EVERY_S:
+                    io.update_manifest(folder, man, unrecorded)
+                    unrecorded, recorded_at = {}, time.monotonic()
             bar.update()
     finally:
         bar.close()
+        if unrecorded:  # also when the run fails or is interrupted; a part left unrecorded is read whole on resume
+            with contextlib.suppress(OSError, SweepError):
+                io.update_manifest(folder, man, unrecorded)
     present = {p.name for p in io.part_files(folder)}
     if stats is not None:
         stats.update(parts_total=len(prep.parts), parts_shard=len(prep.mine), parts_run=len(todo),
