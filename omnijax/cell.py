@@ -4,7 +4,10 @@ The front door asks this module, and nothing else of the core, for
 
 - names: ``configurations()``, ``controllers()``, ``maneuvers()``, ``maneuver_kinds()``,
   ``perturbation_kinds()``, ``allocations()``, ``attitudes()``, ``initial_states()``, ``dtypes()``,
-  ``readings()``, ``param_names()``, ``param_values()``;
+  ``readings()``, ``param_names()``, ``param_values()``; the units of the registered columns,
+  ``column_units()``;
+- plug-ins: the installed ones (``omnijax.plugins``) are imported before any name is given, and
+  ``plugins(modules)`` imports those a sweep names;
 - defaults: the tables of ``omnijax.defaults`` (``SIM``, ``LIMITS``, ``CRITERIA``, ``PASS``,
   ``BISECT``, ``SENSITIVITY``, ``AXES``, ...), re-exported;
 - validation: ``configuration``, ``controller``, ``maneuver``, ``params``, ``perturbation_set``,
@@ -12,149 +15,26 @@ The front door asks this module, and nothing else of the core, for
   built, not compiled), each raising ``ValueError`` with the core's own message;
 - running: ``run_rows`` (the rows of some draws of a cell) and ``device_count``.
 
-A ``Cell`` is one cell's user-level settings, typed and frozen; ``Cell.from_dict`` reads the
-JSON-able dict that ``sweep.expand`` writes (and the parts record), ``as_dict`` gives it back.
+A ``Cell`` is one cell's user-level settings, typed and frozen (``omnijax.settings``, re-exported).
 This module imports the core lazily: importing the front door does not start jax.
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, fields
-
-from . import defaults as D
+from . import defaults as D, plugins as P
+from .settings import (
+    MODES as MODES,
+    BisectSettings as BisectSettings,
+    Cell,
+    CriteriaSettings as CriteriaSettings,
+    LimitSettings as LimitSettings,
+    SensitivitySettings as SensitivitySettings,
+    SimSettings as SimSettings,
+)
 
 # The defaults, re-exported (the values live in omnijax.defaults only).
 SIM, LIMITS, CRITERIA, PASS, BISECT, SENSITIVITY = D.SIM, D.LIMITS, D.CRITERIA, D.PASS, D.BISECT, D.SENSITIVITY
 AXES, SEED, DRAWS, CHUNK, MODE = D.AXES, D.SEED, D.DRAWS, D.CHUNK, D.MODE
-
-MODES = ("simulate", "bisect", "sensitivity")
-
-
-@dataclass(frozen=True)
-class SimSettings:
-    """Time settings (static per compiled rollout): s, Hz."""
-
-    duration: float = D.DURATION
-    dt: float = D.DT
-    control_dt: float | None = D.CONTROL_DT  # None: dt
-    eval_start: float = D.EVAL_START
-    disturbance_rate_hz: float = D.DISTURBANCE_RATE_HZ
-    dtype: str = D.DTYPE
-    initial: str = D.INITIAL
-    allocation: str = D.ALLOCATION
-    attitude: str = D.ATTITUDE
-
-
-@dataclass(frozen=True)
-class LimitSettings:
-    """Actuator bounds (None: unbounded)."""
-
-    omega_max: float | None = D.OMEGA_MAX  # rad/s
-    angle_max_deg: float | None = D.ANGLE_MAX_DEG  # deg
-
-
-@dataclass(frozen=True)
-class CriteriaSettings:
-    """Settling bands and failure thresholds (m, deg)."""
-
-    settle_pos: float = D.SETTLE_POS
-    settle_att_deg: float = D.SETTLE_ATT_DEG
-    diverge_pos: float = D.DIVERGE_POS
-    diverge_att_deg: float = D.DIVERGE_ATT_DEG
-    min_cos_theta: float = D.MIN_COS_THETA
-
-
-@dataclass(frozen=True)
-class BisectSettings:
-    """The gain search (``omnijax.defaults.BISECT`` says what each is)."""
-
-    kappa_o: float = BISECT["kappa_o"]
-    kappa_hi: float = BISECT["kappa_hi"]
-    iterations: int = BISECT["iterations"]
-    scan_points: int = BISECT["scan_points"]
-    reading: str = BISECT["reading"]
-    criterion_draws: int = BISECT["criterion_draws"]
-    holdout: bool = BISECT["holdout"]
-    beta: float = BISECT["beta"]
-
-
-@dataclass(frozen=True)
-class SensitivitySettings:
-    """The Saltelli design (``omnijax.defaults.SENSITIVITY``)."""
-
-    samples: int = SENSITIVITY["samples"]
-    draw: int = SENSITIVITY["draw"]
-    bootstrap: int = SENSITIVITY["bootstrap"]
-    confidence: float = SENSITIVITY["confidence"]
-
-
-_SECTIONS = dict(sim=SimSettings, limits=LimitSettings, criteria=CriteriaSettings, bisect=BisectSettings,
-                 sensitivity=SensitivitySettings)
-
-
-def _section(cls, given, name):
-    given = dict(given or {})
-    unknown = set(given) - {f.name for f in fields(cls)}
-    if unknown:
-        raise ValueError(f"{name}: unknown key(s) {sorted(unknown)}; expected some of {[f.name for f in fields(cls)]}")
-    return cls(**given)
-
-
-@dataclass(frozen=True)
-class Cell:
-    """One cell: configuration, controller, maneuver (name or mapping), parameter and gain
-    overrides, perturbation specs, sections (sim, limits, criteria; bisect and pass in bisect
-    mode, sensitivity and pass in sensitivity mode), kappa, seed, and the labels of its rows."""
-
-    config: str
-    controller: str = D.CONTROLLER
-    maneuver: str | dict = D.MANEUVER
-    params: dict = field(default_factory=dict)
-    gains: dict = field(default_factory=dict)
-    perturbations: tuple = ()
-    sim: SimSettings = SimSettings()
-    limits: LimitSettings = LimitSettings()
-    criteria: CriteriaSettings = CriteriaSettings()
-    mode: str = D.MODE
-    kappa: float = D.KAPPA  # simulate mode; sensitivity mode: the designed kappa_o
-    bisect: BisectSettings = BisectSettings()
-    pass_criterion: dict = field(default_factory=dict)  # the 'pass' section (bisect.PassCriterion)
-    sensitivity: SensitivitySettings = SensitivitySettings()
-    seed: int = D.SEED
-    labels: dict = field(default_factory=dict)
-    cell_id: str | None = None
-
-    @classmethod
-    def from_dict(cls, d: dict) -> Cell:
-        """A Cell from a sweep cell dict (``sweep.expand.cells``); missing keys take the defaults."""
-        if isinstance(d, Cell):
-            return d
-        d = dict(d)
-        if "config" not in d:
-            raise ValueError("a cell needs its 'config'")
-        if d.get("mode", D.MODE) not in MODES:
-            raise ValueError(f"mode: expected one of {list(MODES)}, got {d['mode']!r}")
-        out = {"pass_criterion": dict(d.pop("pass", None) or {})}
-        if "perturbations" in d:
-            out["perturbations"] = tuple(d.pop("perturbations") or ())
-        for key, sec in _SECTIONS.items():
-            if key in d:
-                given = d.pop(key)
-                out[key] = _section(sec, given, key)
-        names = {f.name for f in fields(cls)}
-        unknown = set(d) - names
-        if unknown:
-            raise ValueError(f"cell: unknown key(s) {sorted(unknown)}; expected some of {sorted(names)}")
-        for key in ("params", "gains", "labels"):
-            if key in d:
-                d[key] = dict(d[key] or {})
-        return cls(**d, **out)
-
-    def as_dict(self) -> dict:
-        """The JSON-able dict form (the keys of ``sweep.expand.cells``)."""
-        d = asdict(self)
-        d["pass"] = d.pop("pass_criterion")
-        d["perturbations"] = list(self.perturbations)
-        return d
+PLUGIN_MODULE_RE = P.MODULE_RE  # what a sweep's ``plugins`` entry looks like (a dotted module name)
 
 
 # --- names ---------------------------------------------------------------------------------------
@@ -162,12 +42,14 @@ class Cell:
 def configurations() -> list[str]:
     from . import configs
 
+    P.load_installed()
     return sorted(configs.CONFIGS)
 
 
 def controllers() -> list[str]:
     from . import control
 
+    P.load_installed()
     return sorted(control.CONTROLLERS)
 
 
@@ -189,6 +71,7 @@ def perturbation_kinds() -> dict:
     """{kind: (doc, unit, {option: (default, allowed values or None for a number)})}."""
     from . import perturbations
 
+    P.load_installed()
     return {name: (k.doc, k.unit, {opt: (v, perturbations._choices(name, opt)) for opt, v in k.options.items()})
             for name, k in perturbations.KINDS.items()}
 
@@ -235,18 +118,37 @@ def param_values() -> dict:
     return dict(PAPER)
 
 
+def column_units() -> dict:
+    """{column: unit} of the registered perturbation kinds (``{kind}_value``) and of the registered
+    metrics that declare a unit."""
+    from . import metrics, perturbations
+
+    P.load_installed()
+    out = {f"{n}_value": perturbations.KINDS[n].unit for n in perturbations.NAMES[len(perturbations.BUILT_IN):]}
+    out.update({n: m.unit for n, m in metrics.EXTRA.items() if m.unit})
+    return out
+
+
 # --- validation ----------------------------------------------------------------------------------
+
+def plugins(modules, where: str = "plugins") -> list[str]:
+    """Import the installed plug-ins and the modules a sweep names (``omnijax.plugins``)."""
+    P.load_installed()
+    return P.load(modules, where)
+
 
 def configuration(name: str) -> str:
     """The canonical name of a configuration ('Tilt-Hedral' -> 'tilt_hedral')."""
     from . import configs
 
+    P.load_installed()
     return configs.get_config(name).name
 
 
 def controller(name: str) -> str:
     from . import control
 
+    P.load_installed()
     return control.get_controller(name)
 
 
@@ -272,6 +174,7 @@ def perturbation_set(specs, where: str = "perturbations", e_nominal: float | Non
     from . import perturbations
     from .params import PAPER
 
+    P.load_installed()
     return perturbations.normalize(specs, where, PAPER["e"] if e_nominal is None else e_nominal)
 
 
@@ -286,6 +189,7 @@ def has_robust_gain(name: str) -> bool:
     """Whether controller ``name`` declares a robust gain (the one kappa scales)."""
     from . import control
 
+    P.load_installed()
     return control.robust_gain(name) is not None
 
 
@@ -293,6 +197,7 @@ def require_robust_gain(name: str) -> None:
     """Refuse a controller without a robust gain to bisect (ValueError naming it and why)."""
     from .bisect import require_robust_gain
 
+    P.load_installed()
     require_robust_gain(name)
 
 

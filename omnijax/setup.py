@@ -9,8 +9,8 @@ import math
 import jax.numpy as jnp
 
 from . import configs, control, defaults as D, perturbations, precision, trajectories
+from .actuators import default_limits
 from .attitude import ATTITUDES
-from .configs import Configuration
 from .params import Params, default_params, validate
 from .rollout import BLOCK_STEPS, INITIAL_STATES, CellInputs, Criteria, Sim, span
 
@@ -63,16 +63,6 @@ MIN_SEQUENCE = 64  # disturbance updates a sequence holds at least (0.64 s at th
 def capacity(n: int, least: int = 1) -> int:
     """The power of two at or above n (and ``least``): a static length that serves every n up to it."""
     return max(least, 1 << max(0, int(n) - 1).bit_length())
-
-
-def default_limits(cfg: Configuration, omega_max=D.OMEGA_MAX, angle_max_deg=D.ANGLE_MAX_DEG, dtype=jnp.float32):
-    """Actuator bounds: omega in [0, omega_max] (rad/s), |angle| <= angle_max (deg); None: unbounded."""
-    om = math.inf if omega_max is None else float(omega_max)
-    an = math.inf if angle_max_deg is None else math.radians(float(angle_max_deg))
-    n, ns = cfg.n_rotors, cfg.n_servos
-    lo = jnp.asarray([0.0] * n + [-an] * ns, dtype)
-    hi = jnp.asarray([om] * n + [an] * ns, dtype)
-    return lo, hi
 
 
 def default_criteria(dtype=jnp.float32, settle_pos=D.SETTLE_POS, settle_att_deg=D.SETTLE_ATT_DEG,

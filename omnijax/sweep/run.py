@@ -7,6 +7,11 @@ of another sweep, or a non-empty folder that is no results folder, needs ``force
 ``force`` only omnijax's own files are removed. A resumed run gives the same rows as an
 uninterrupted one, because each draw's randomness depends only on (seed, draw index).
 
+The manifest records every part's sha256 (every ``RECORD_EVERY_S`` and when the run ends,
+however it ends); a resumed run keeps only the parts that pass ``io.check_part`` and flies the
+others again. A write that fails (a full disk, a read-only folder) is one ``SweepError`` that
+names the file and keeps the parts written.
+
 Where a sweep may write: the folder named by the sweep's own ``output`` must lie inside the
 working directory once ``..`` and symlinks are resolved (a sweep file received from someone
 else cannot create folders elsewhere); an ``out`` given by the caller (``--out``) may point
@@ -21,13 +26,16 @@ parts already written; the shard that finds every part written marks the folder 
 """
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import os
 import re
 import shutil
 import sys
+import time
 from pathlib import Path
 
+from .. import cell as core
 from . import expand, io
 from .executors import LocalExecutor, Part
 from .progress import Progress
@@ -35,6 +43,7 @@ from .schema import SweepError
 
 OWN_FILES = (io.REPORT, io.TABLE)
 OPTION_NAMES = {"out": "--out", "resume": "--resume", "force": "--force"}  # named in refusals (the API: its own)
+RECORD_EVERY_S = 2.0  # the manifest records the new parts' checksums at most this often (and at the end)
 
 
 def plan(sweep: dict, cells: list[dict]) -> list[Part]:
@@ -141,8 +150,8 @@ def manifest(sweep: dict, h: str, source: str, cells: list[dict], total: int, ol
     return dict(format=1, name=sweep["name"], hash=h, source=source,
                 created=(old or {}).get("created", now), updated=now, omnijax_version=v["omnijax"],
                 jax_version=v["jax"], cells=len(cells), draws=sweep["draws"], parts=total, complete=False,
-                labels=labels, label_columns=labels, categories=expand.categories(cells), units=dict(io.UNITS),
-                sweep=sweep)
+                labels=labels, label_columns=labels, categories=expand.categories(cells),
+                units={**io.UNITS, **core.column_units()}, sweep=sweep)
 
 
 class Prepared:
@@ -183,26 +192,77 @@ def run(sweep: dict, source: str = "<sweep>", out=None, resume=False, force=Fals
     if old and old.get("omnijax_version") != man["omnijax_version"]:
         stream.write(f"warning: resuming parts written by omnijax {old.get('omnijax_version')} with "
                      f"{man['omnijax_version']}\n")
-    if shard is None or not (folder / io.MANIFEST).exists():
-        io.write_json(folder / io.MANIFEST, man)
-    done = {p.name for p in io.part_files(folder)}
+    done, adopted, bad = _kept_parts(folder, prep.mine, old)
+    writing = _writing(folder, prep.parts, names)
+    with writing("the manifest"):
+        for name, why in bad.items():
+            stream.write(f"warning: {folder / io.PARTS / name}: {why}; removed, flown again\n")
+            (folder / io.PARTS / name).unlink()
+        io.update_manifest(folder, man, adopted, drop=bad)
     todo = [p for p in prep.mine if p.name not in done]
     executor = LocalExecutor() if executor is None else executor
     bar = Progress(len(prep.mine), done=len(prep.mine) - len(todo), enabled=progress, stream=stream)
+    unrecorded, recorded_at = {}, time.monotonic()  # checksums not yet in the manifest
     try:
         for part, df in executor.map(todo):
-            io.write_table(folder / io.PARTS / part.name, prep.table(part, df, man))
+            path = folder / io.PARTS / part.name
+            with writing(f"the part {part.name}"):
+                io.write_table(path, prep.table(part, df, man))
+                unrecorded[part.name] = io.checksum(path)
+                if time.monotonic() - recorded_at >= RECORD_EVERY_S:
+                    io.update_manifest(folder, man, unrecorded)
+                    unrecorded, recorded_at = {}, time.monotonic()
             bar.update()
     finally:
         bar.close()
+        if unrecorded:  # also when the run fails or is interrupted; a part left unrecorded is read whole on resume
+            with contextlib.suppress(OSError, SweepError):
+                io.update_manifest(folder, man, unrecorded)
     present = {p.name for p in io.part_files(folder)}
     if stats is not None:
         stats.update(parts_total=len(prep.parts), parts_shard=len(prep.mine), parts_run=len(todo),
                      parts_present=len(present & {p.name for p in prep.parts}))
     if present >= {p.name for p in prep.parts}:
-        io.harmonize(folder)
-        io.write_json(folder / io.MANIFEST, {**man, "complete": True})
+        with writing("the finished folder"):
+            rewritten = io.harmonize(folder)
+            io.update_manifest(folder, man, {p.name: io.checksum(p) for p in rewritten}, complete=True)
     return folder
+
+
+def _kept_parts(folder: Path, mine: list[Part], old: dict | None) -> tuple[set, dict, dict]:
+    """Of this run's parts already in the folder: (the names of those kept, {name: sha256} of the
+    kept ones the manifest did not record yet, {name: why} of those damaged on disk: ``io.check_part``)."""
+    sums = (old or {}).get("checksums") or {}
+    on_disk = {p.name: p for p in io.part_files(folder)}
+    kept, adopted, bad = set(), {}, {}
+    for part in (p for p in mine if p.name in on_disk):
+        path, recorded = on_disk[part.name], sums.get(part.name)
+        why = io.check_part(path, recorded, part.cell["cell_id"], (part.start, part.stop))
+        if why is not None:
+            bad[part.name] = why
+            continue
+        kept.add(part.name)
+        if recorded is None:
+            adopted[part.name] = io.checksum(path)
+    return kept, adopted, bad
+
+
+def _writing(folder: Path, parts: list[Part], names):
+    """A context manager for one write: an OSError (a read-only or full disk) becomes a SweepError
+    naming what was written and how many parts are kept."""
+    every = {p.name for p in parts}
+
+    @contextlib.contextmanager
+    def writing(what: str):
+        try:
+            yield
+        except OSError as err:
+            n = len({p.name for p in io.part_files(folder)} & every)
+            raise SweepError(f"{folder}: cannot write {what}: {err.strerror or err}; the {n} of {len(every)} parts "
+                             f"written are kept: make room (or make the folder writable) and run again with "
+                             f"{names['resume']}") from None
+
+    return writing
 
 
 def collect(sweep: dict, source: str = "<sweep>", executor=None, progress=True, stream=None, shard=None):

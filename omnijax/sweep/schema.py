@@ -60,7 +60,8 @@ def _mapping(source, path, v, allowed=None):
             if key not in allowed:
                 near = difflib.get_close_matches(str(key), list(allowed), n=1)
                 hint = f" (did you mean {near[0]!r}?)" if near else ""
-                _fail(source, f"{path}.{key}" if path else str(key),
+                shown = key if isinstance(key, str) and key.isprintable() and key.strip() else repr(key)
+                _fail(source, f"{path}.{shown}" if path else shown,
                       f"unknown key{hint}; expected one of {list(allowed)}")
     return v
 
@@ -100,6 +101,9 @@ def read(path) -> dict:
         tag = re.search(r"tag '([^']*)'", str(err.problem))
         _fail(source, where, f"YAML tag {tag.group(1) if tag else ''!r} is not allowed; sweep files hold plain "
                              "YAML only (mappings, lists, strings, numbers; no object tags)")
+    except yaml.reader.ReaderError as err:  # a character YAML does not allow (its message spans lines)
+        char = f"#x{err.character:04x}" if isinstance(err.character, int) else repr(err.character)
+        _fail(source, f"character {err.position + 1}", f"not valid YAML: {err.reason} ({char})")
     except yaml.YAMLError as err:
         mark = getattr(err, "problem_mark", None)
         where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else ""
@@ -307,8 +311,8 @@ def _check_modes(source, raw, sweep):
     sweep["draws"] = rows
 
 
-TOP = ("name", "description", "seed", "draws", "chunk", "mode", "sim", "limits", "criteria", "pass", "bisect",
-       "sensitivity", "grid", "zip", "output", "report")
+TOP = ("name", "description", "plugins", "seed", "draws", "chunk", "mode", "sim", "limits", "criteria", "pass",
+       "bisect", "sensitivity", "grid", "zip", "output", "report")
 
 
 def check(raw: dict, source: str = "<sweep>") -> dict:
@@ -322,6 +326,10 @@ def check(raw: dict, source: str = "<sweep>") -> dict:
     desc = raw.get("description", "")
     if not isinstance(desc, str):
         _fail(source, "description", f"expected a string, got {_kind(desc)}")
+    try:  # first: the names below may come from a plug-in
+        plugins = core.plugins(raw.get("plugins", []))
+    except ValueError as err:
+        _fail(source, "", str(err))
     mode = _choice(source, "mode", raw.get("mode", core.MODE), MODES)
     out = dict(name=name, description=desc, mode=mode,
                seed=_number(source, "seed", raw.get("seed", core.SEED), lo=0, integer=True),
@@ -352,6 +360,8 @@ def check(raw: dict, source: str = "<sweep>") -> dict:
     rep = _mapping(source, "report", raw.get("report") or {}, ["table"])
     default_table = {"bisect": "uif", "sensitivity": "sensitivity"}.get(mode, "metrics")
     out["report"] = {"table": _choice(source, "report.table", rep.get("table", default_table), TABLES)}
+    if plugins:  # absent when none: the hashes of sweeps without plug-ins stay as they were
+        out["plugins"] = plugins
     return out
 
 
