@@ -64,10 +64,13 @@ def _known(items: tuple) -> bool:
 
 
 def jit(fn: Callable, platform: str) -> Callable:
-    """``jax.jit(fn)`` with ``options(platform)`` (only where there are any)."""
+    """``jax.jit(fn)`` with ``options(platform)`` (only where there are any), traced with
+    ``platform``'s choices (``backend.traced_for``)."""
     import jax
 
-    opts = options(platform)
+    from . import backend
+
+    fn, opts = backend.traced_for(platform, fn), options(platform)
     return jax.jit(fn, compiler_options=opts) if opts else jax.jit(fn)
 
 

@@ -11,11 +11,14 @@ Error (``tests/test_elementary.py``, against float64 NumPy): sin and cos within 
 |x| <= 8192 rad (one ulp of 1), atan2 within 3 ulp of the result (measured: 9.2e-8, 2.9 ulp).
 
 In float64 they are ``jnp``'s own, as the 1e-12 agreement with ``benchmarks/numpy_reference.py``
-was measured with; the choice is made when tracing, from the dtype.
+was measured with, and so they are on every platform but XLA:CPU (``omnijax.backend``: XLA:GPU
+has vectorized intrinsics); the choice is made when tracing, from the dtype and the platform.
 """
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from . import backend
 
 # pi/2 = DP1 + DP2 + DP3, DP1 and DP2 with few significant bits, so j * DP1 and j * DP2 are exact
 # for |j| < 2^13 (Cephes' sinf reduction, doubled).
@@ -30,7 +33,7 @@ _PI, _PI_2, _PI_4 = np.float32(np.pi), np.float32(np.pi / 2), np.float32(np.pi /
 
 
 def _fast(x) -> bool:
-    return jnp.result_type(x) == jnp.float32
+    return jnp.result_type(x) == jnp.float32 and backend.choices().polynomials
 
 
 def sincos(x):

@@ -9,7 +9,8 @@ a traced predicate is a boundary it keeps (its operands and results are buffers)
 *args)`` evaluates ``fn(*args)`` as the true branch of such a conditional; the predicate has
 to be traced, unbatched and true (the rollout's ``CellInputs.barrier``): a false one gives
 NaN (``poison``). Outside ``barrier(pred)`` (one draw evaluated eagerly, a test of one
-function), ``kept`` is a plain call.
+function), ``kept`` is a plain call; so it is where the platform being traced for needs no barriers
+(``omnijax.backend``: XLA:CPU only).
 """
 from __future__ import annotations
 
@@ -18,6 +19,8 @@ import contextvars
 
 import jax
 import jax.numpy as jnp
+
+from . import backend
 
 _PRED: contextvars.ContextVar = contextvars.ContextVar("omnijax_fusion_barrier", default=None)
 
@@ -42,7 +45,7 @@ def kept(fn, *args):
     another): core.py's chunk program lowers to 0.91 MB of StableHLO instead of 1.33, and XLA
     compiles it in ~1.4 s less (benchmarks/README.md)."""
     pred = _PRED.get()
-    if pred is None:
+    if pred is None or not backend.choices().barriers:
         return fn(*args)
 
     def branch(p, *a):

@@ -39,6 +39,7 @@ import jax.numpy as jnp
 from . import (
     actuators,
     attitude as A,
+    backend,
     configs,
     control,
     defaults as D,
@@ -426,8 +427,9 @@ def _rollout(sim: Sim, cell: CellInputs, kappa, key, quantiles, bounds):
 def compaction_windows(batch: int) -> tuple:
     """The lane counts a batch of ``batch`` draws is compacted to as its draws are decided
     (``rollout_batch``): half, then a quarter of the batch, from ``COMPACT_MIN_BATCH`` draws up;
-    none below. Each is one more copy of the block loop in the compiled program."""
-    return (batch // 2, batch // 4) if batch >= COMPACT_MIN_BATCH else ()
+    none below, and none where the platform being traced for does not compact (``backend``). Each is
+    one more copy of the block loop in the compiled program."""
+    return (batch // 2, batch // 4) if batch >= COMPACT_MIN_BATCH and backend.choices().compaction else ()
 
 
 def rollout_batch(sim: Sim, cell: CellInputs, kappas, keys, quantiles=None, bounds=None):
