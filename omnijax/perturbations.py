@@ -322,7 +322,8 @@ def _draw(ps: PerturbationSet, i, key, shape, q=None):
         u = jnp.where(jnp.isnan(q), u, jnp.broadcast_to(q, shape).astype(dt))
         z = jnp.where(jnp.isnan(q), z, jnp.broadcast_to(jax.scipy.special.ndtri(qc), shape).astype(dt))
     mag = jnp.where(ps.normal[i] > 0, ps.mu[i] + ps.sd[i] * z, ps.lo[i] + (ps.hi[i] - ps.lo[i]) * u)
-    rsign = jnp.where(jax.random.bernoulli(k3, 0.5, shape), 1.0, -1.0).astype(dt)
+    one = jnp.ones((), dt)  # dt throughout: no float64 in a float32 cell under x64
+    rsign = jnp.where(jax.random.bernoulli(k3, 0.5 * one, shape), one, -one)
     return mag, jnp.where(ps.sign[i] == 0, rsign, ps.sign[i])
 
 
