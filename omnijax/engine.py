@@ -73,8 +73,7 @@ def _run_chunk(cell: Cell, draws: np.ndarray, devices, chunk: int) -> pd.DataFra
     from . import bisect
 
     sim, inputs = build(cell)
-    cap = runner.batch_size(devices)  # draws per runner call on this backend
-    batch = chunk if cap is None else min(chunk, cap)
+    batch = min(chunk, runner.batch_size(devices, sim, inputs))  # draws per runner call on this backend
     seed, mode, specs = int(cell.seed), cell.mode, list(cell.perturbations)
     # Without random perturbations every draw is the same run: run one, repeat its row.
     same = perturbations.is_deterministic(specs)

@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, PartitionSpec as P
 
-from . import compiled, defaults as D, perturbations
+from . import chunks, compiled, defaults as D, perturbations
 from .metrics import DECIDABLE
 from .rollout import CellInputs, Sim, rollout_batch
 
@@ -36,19 +36,10 @@ def _chunk_fn(sim: Sim, devices: tuple) -> Callable:
     return compiled.jit(fn, devices[0].platform)
 
 
-# Draws per runner call, per backend. CPU: a draw-step costs 3-7 % more at 4096 draws per device
-# than at 1024, and batch 1024 beats 4096 in core.py (benchmarks/README.md, "Draws per call":
-# measured); a larger call also holds more memory and compacts later. Other backends (GPU) get the whole part in
-# one call: an accelerator's throughput keeps rising with the lanes far past a CPU's, and a part
-# fits its memory (the chunk program's buffers grow by about 650 bytes per draw). Not yet
-# measured on a GPU.
-BATCH = {"cpu": 1024}
-
-
-def batch_size(devices=None) -> int | None:
-    """Draws per runner call on these devices' backend (``BATCH``); None: no cap (the whole part)."""
+def batch_size(devices=None, sim: Sim | None = None, cell: CellInputs | None = None) -> int:
+    """Draws per runner call on these devices' backend for this cell (``chunks.draws_per_call``)."""
     devices = local_devices() if devices is None else tuple(devices)
-    return BATCH.get(devices[0].platform)
+    return chunks.draws_per_call(devices, sim, cell)
 
 
 STOP = -1e30  # the early-stopping bound of a padding row: every lower bound exceeds it

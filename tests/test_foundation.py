@@ -229,15 +229,11 @@ def test_unrolled_matvecs_equal_numpy(shape):
 
 
 def test_runner_batch_per_backend():
-    """The draws per runner call come from the backend's table; a backend without a measured
-    entry (a GPU) flies the whole part in one call."""
-    cpu = jax.local_devices()
-    assert runner.batch_size(cpu) == runner.BATCH["cpu"]
+    """The draws per runner call come from the backend's policy (``omnijax.chunks``): CPU's
+    measured 1024 (tests/test_chunks.py: an accelerator's)."""
+    from omnijax import chunks
 
-    class Device:  # a device of a backend the table does not list
-        platform = "gpu"
-
-    assert runner.batch_size([Device()]) is None
+    assert runner.batch_size(jax.local_devices()) == chunks.CPU_BATCH
 
 
 @pytest.mark.parametrize("name", sorted(configs.CONFIGS))
