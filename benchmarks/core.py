@@ -169,14 +169,26 @@ def bench(batch: int, unc: str, target_s: float = 3.0, min_time: float = 3.0, re
     cpu_util = cpu_s / len(devices)
     status = np.asarray(out[0]["status"])
     wall = float(np.median(walls))
+    buffers = sum(getattr(mem, f"{k}_size_in_bytes", 0) or 0 for k in ("argument", "output", "temp"))
     n = batch * sim.n_steps
     return dict(impl="omnijax", batch=batch, uncertainties=unc, dtype="float32", n_steps=sim.n_steps,
                 duration_s=sim.duration, reps=len(walls), wall_s=wall, wall_best_s=min(walls),
                 first_call_s=first_s, draw_steps_per_s=n / wall, draw_steps_per_s_best=n / min(walls),
                 compile_s=compile_s, n_ok=int((status == 0).sum()), cpu_util=cpu_util, barriers=barriers,
                 load_avg_1min=os.getloadavg()[0], temp_bytes=getattr(mem, "temp_size_in_bytes", None),
+                buffer_bytes=buffers, **device_memory(devices[0]),
                 devices=[str(d) for d in devices], device_kind=devices[0].device_kind, n_devices=len(devices),
                 **machine(), note=NOTE)
+
+
+def device_memory(device) -> dict:
+    """The device allocator's peak bytes in use so far in this process and its limit (None where the
+    device reports none: CPU)."""
+    try:
+        stats = device.memory_stats() or {}
+    except Exception:  # noqa: BLE001  (unimplemented on this backend)
+        stats = {}
+    return dict(device_peak_bytes=stats.get("peak_bytes_in_use"), device_bytes_limit=stats.get("bytes_limit"))
 
 
 # ----------------------------------------------------------------------------- cost analysis

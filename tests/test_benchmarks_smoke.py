@@ -121,6 +121,33 @@ def test_compare_reference_tiny(tmp_path):
     assert ag["applied_equals_command"] and ag["max_abs_dt"] == 0.0
 
 
+def test_gpu_script_smoke(tmp_path):
+    """benchmarks/gpu.sh --smoke end to end on this CPU: every stage runs (core.py at batch 8 on the
+    "device", the default backend here, and on the CPU; a one-cell paper_uif sweep on both) and
+    gpu.json holds their figures and the ratios. Without --smoke it refuses a machine with no GPU,
+    saying so."""
+    env = {**os.environ, "PYTHON": sys.executable}
+    res = subprocess.run(["bash", str(BENCH / "gpu.sh"), str(tmp_path / "smoke"), "--smoke"], env=env, timeout=900,
+                         capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr[-3000:]
+    s = json.loads((tmp_path / "smoke" / "gpu.json").read_text())
+    assert s["smoke"]
+    assert [st["stage"] for st in s["stages"]] == ["device_core", "device_sweep", "cpu_core", "cpu_sweep"]
+    for side in ("device_core", "cpu_core"):
+        rec = s[side]["none"]["8"]
+        assert rec["draw_steps_per_s_best"] > 0 and rec["compile_s"] > 0 and rec["n_ok"] == 8 and rec["n_steps"] == 5
+        assert rec["buffer_bytes"] > 0
+    for st in s["stages"][1::2]:
+        assert st["complete"] and st["rows"] == 2 and st["cells"] == 1, st
+    assert any("device / CPU" in ln for ln in s["lines"]) and any("paper_uif on the device" in ln for ln in s["lines"])
+    import jax
+
+    if jax.default_backend() == "cpu":
+        res = subprocess.run(["bash", str(BENCH / "gpu.sh"), str(tmp_path / "full")], env=env, timeout=300,
+                             capture_output=True, text=True)
+        assert res.returncode == 1 and "no GPU" in res.stderr, res.stderr[-2000:]
+
+
 def test_run_all_script_parses():
     subprocess.run(["bash", "-n", str(BENCH / "run_all.sh")], check=True)
 
