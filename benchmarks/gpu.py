@@ -1,7 +1,8 @@
 """The GPU benchmark in one run: draw-steps/s per batch, compile time and peak device memory on the
 GPU, the ``paper_uif`` sweep on the GPU, and the same on that node's CPU for the ratio.
 
-    python3 benchmarks/gpu.py OUTDIR [--smoke] [--budget-s 450]     (benchmarks/gpu.sh sets it up)
+    python3 benchmarks/gpu.py OUTDIR [--smoke] [--budget-s 450] [--stages A,B] [--cache DIR]
+                                                                  (benchmarks/gpu.sh sets it up)
 
 Stages, each a subprocess with its share of ``--budget-s`` as its time limit (what it wrote before
 it was stopped is kept; a stopped sweep reports the parts it finished):
@@ -10,7 +11,7 @@ it was stopped is kept; a stopped sweep reports the parts it finished):
 2. ``device_core``: ``core.py`` on the GPU, one process per batch (so that the allocator's peak
    is that batch's), float32, no uncertainty and every kind on: draw-steps/s (median and best),
    compile time, XLA's buffer plan and the device's peak bytes in use. 2^20 first (the goal's
-   batch), then 2^12, 2^14, 2^16, 2^18.
+   batch), then 2^12, 2^16, 2^14, 2^18 (each batch is two compilations: what the budget leaves).
 3. ``device_sweep``: ``omnijax sweep sweeps/paper_uif.yaml`` on the GPU, timed.
 4. ``cpu_core`` and ``cpu_sweep``: the same on the node's CPU (``JAX_PLATFORMS=cpu``, every core):
    core.py at 16384 draws (1024 per device on 16 cores, CPU's measured best per device).
@@ -20,7 +21,9 @@ the goals (issue 37: >= 1e9 draw-steps/s with no uncertainty and >= 5e8 with eve
 2^20 draws, float32, RK4 at 1 kHz; ``paper_uif`` <= 30 s). ``--smoke`` shrinks every stage (batch
 8, 5 steps, no uncertainty only, one deterministic cell of the sweep) so that it runs end to end on any CPU in a minute
 or two, its "device" the default backend; the device and CPU stages then share jax's persistent
-compilation cache (the same programs).
+compilation cache (the same programs). ``--cache DIR``: jax's persistent compilation cache there
+(default OUTDIR/jax_cache), so that a second run on the same node and jax (``--stages
+device_sweep``, say) compiles nothing it compiled before.
 """
 from __future__ import annotations
 
@@ -38,7 +41,8 @@ ROOT = HERE.parent
 SWEEP = ROOT / "sweeps" / "paper_uif.yaml"
 GOALS = dict(none=1e9, all=5e8, batch=1 << 20, uif_s=30.0)  # issue 37
 SHARES = dict(probe=0.05, device_core=0.40, device_sweep=0.20, cpu_core=0.15, cpu_sweep=0.20)  # of --budget-s
-FULL = dict(device_batches=(1 << 20, 1 << 12, 1 << 14, 1 << 16, 1 << 18), cpu_batches=(1 << 14,), duration=0.5,
+STAGES = ("device_core", "device_sweep", "cpu_core", "cpu_sweep")  # in this order
+FULL = dict(device_batches=(1 << 20, 1 << 12, 1 << 16, 1 << 14, 1 << 18), cpu_batches=(1 << 14,), duration=0.5,
             min_time=1.0, repeats=3, uncertainties="none,all", sweep_sets=())
 SMOKE = dict(device_batches=(8,), cpu_batches=(8,), duration=0.005, min_time=0.0, repeats=1, uncertainties="none",
              sweep_sets=("grid.config=[hedral]", "grid.perturbations=[[mass]]", "draws=2", "chunk=2",
@@ -69,15 +73,15 @@ def run(name: str, cmd: list, env: dict, timeout: float, out: Path) -> dict:
                 timeout_s=round(timeout, 1), stdout=stdout.decode(errors="replace"))
 
 
-def environment(cpu: bool, smoke: bool, out: Path) -> dict:
-    """The stages' environment: omnijax from the working tree; ``cpu``: jax on the CPU only."""
+def environment(cpu: bool, cache: Path) -> dict:
+    """The stages' environment: omnijax from the working tree, jax's persistent compilation cache in
+    ``cache``; ``cpu``: jax on the CPU only."""
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT)] + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p])
     env["PYTHONUNBUFFERED"] = "1"
     if cpu:
         env["JAX_PLATFORMS"] = "cpu"
-    if smoke:  # the device stages run on the CPU here too: the CPU stages reuse their programs
-        env["JAX_COMPILATION_CACHE_DIR"] = str(out / "jax_cache")
+    env["JAX_COMPILATION_CACHE_DIR"] = str(cache)
     return env
 
 
@@ -146,7 +150,9 @@ def goals(device: dict, cpu: dict, sweeps: dict, smoke: bool) -> list:
         top_c = max((r["draw_steps_per_s_best"] for r in cpu.get(unc, {}).values()), default=None)
         if top_d and top_c:
             lines.append(f"device / CPU, best draw-steps/s, {unc}: {top_d / top_c:.3g} x")
-    d, c = sweeps.get("device_sweep", {}), sweeps.get("cpu_sweep", {})
+    d, c = sweeps.get("device_sweep"), sweeps.get("cpu_sweep") or {}
+    if d is None:
+        return lines
     if d.get("complete"):
         lines.append(f"paper_uif on the device: {d['wall_s']:.1f} s (goal <= {GOALS['uif_s']:.0f} s): "
                      f"{'PASS' if d['wall_s'] <= GOALS['uif_s'] else 'FAIL'}")
@@ -163,14 +169,23 @@ def main(argv=None) -> int:
     ap.add_argument("out", help="folder for the JSON and the logs (created)")
     ap.add_argument("--smoke", action="store_true", help="tiny stages on the default backend (a CPU will do)")
     ap.add_argument("--budget-s", type=float, default=450.0, help="seconds for all stages together (default 450)")
+    ap.add_argument("--stages", default=",".join(STAGES), help=f"comma-separated subset of {','.join(STAGES)}")
+    ap.add_argument("--cache", help="jax's persistent compilation cache (default OUTDIR/jax_cache)")
     a = ap.parse_args(argv)
     if not a.budget_s > 0:
         ap.error(f"--budget-s must be positive, got {a.budget_s}")
+    stages = [s for s in a.stages.split(",") if s]
+    unknown = [s for s in stages if s not in STAGES]
+    if unknown or not stages:
+        ap.error(f"--stages {a.stages!r}: expected a comma-separated subset of {','.join(STAGES)}")
     out = Path(a.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     cfg = SMOKE if a.smoke else FULL
-    budget = {k: v * a.budget_s for k, v in SHARES.items()}
-    dev_env, cpu_env = environment(False, a.smoke, out), environment(True, a.smoke, out)
+    share = sum(SHARES[s] for s in stages)  # the budget goes to the stages that run
+    budget = {k: SHARES[k] / share * (1 - SHARES["probe"]) * a.budget_s for k in stages}
+    budget["probe"] = SHARES["probe"] * a.budget_s
+    cache = Path(a.cache).resolve() if a.cache else out / "jax_cache"
+    dev_env, cpu_env = environment(False, cache), environment(True, cache)
     summary = dict(smoke=a.smoke, budget_s=a.budget_s, sweep=str(SWEEP.relative_to(ROOT)), goals=GOALS, stages=[])
 
     def dump():
@@ -194,17 +209,16 @@ def main(argv=None) -> int:
         return 1
     print(f"# device: {summary['device']['device_kind']} ({summary['device']['backend']}), jax "
           f"{summary['device']['jax_version']}", flush=True)
-    st, dev_recs = core_stage("device_core", cfg["device_batches"], cfg, dev_env, budget["device_core"], out)
-    summary["stages"].append(st)
-    dump()
-    sweeps = {"device_sweep": sweep_stage("device_sweep", cfg, dev_env, budget["device_sweep"], out)}
-    summary["stages"].append(sweeps["device_sweep"])
-    dump()
-    st, cpu_recs = core_stage("cpu_core", cfg["cpu_batches"], cfg, cpu_env, budget["cpu_core"], out)
-    summary["stages"].append(st)
-    sweeps["cpu_sweep"] = sweep_stage("cpu_sweep", cfg, cpu_env, budget["cpu_sweep"], out)
-    summary["stages"].append(sweeps["cpu_sweep"])
-    summary["device_core"], summary["cpu_core"] = best(dev_recs), best(cpu_recs)
+    recs, sweeps = {"device_core": [], "cpu_core": []}, {}
+    for name in (s for s in STAGES if s in stages):
+        env = cpu_env if name.startswith("cpu") else dev_env
+        if name.endswith("core"):
+            st, recs[name] = core_stage(name, cfg[f"{name.split('_')[0]}_batches"], cfg, env, budget[name], out)
+        else:
+            st = sweeps[name] = sweep_stage(name, cfg, env, budget[name], out)
+        summary["stages"].append(st)
+        dump()
+    summary["device_core"], summary["cpu_core"] = best(recs["device_core"]), best(recs["cpu_core"])
     summary["lines"] = goals(summary["device_core"], summary["cpu_core"], sweeps, a.smoke)
     dump()
     print("\n".join(summary["lines"]))

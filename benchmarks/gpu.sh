@@ -3,7 +3,8 @@
 # node without network access. omnijax runs from this working tree (PYTHONPATH); nothing is built.
 #
 #   bash benchmarks/gpu.sh OUTDIR [--smoke] [--budget-s S] [--wheels DIR]
-#   bash benchmarks/gpu.sh --fetch-wheels DIR      (where pip can reach an index: the wheels to bring)
+#   [PYVER=312] bash benchmarks/gpu.sh --fetch-wheels DIR   (where pip reaches an index: the wheels to
+#                                                           bring, for the node's Python, default this one's)
 #
 # Needs python3 with jax (with CUDA), numpy, pandas, pyarrow, scipy, pyyaml, matplotlib, tqdm and
 # chex; SALib (with multiprocess and dill) and argcomplete are installed from --wheels DIR
@@ -18,8 +19,8 @@ WHEELS=(SALib==1.6.0 multiprocess==0.70.19 dill==0.4.1 argcomplete==3.9.1)  # th
 
 if [ "${1:-}" = "--fetch-wheels" ]; then
   dir="${2:?--fetch-wheels DIR}"
-  "$py" -m pip download --no-deps --only-binary=:all: --python-version "$("$py" -c 'import sys; print(f"{sys.version_info[0]}{sys.version_info[1]}")')" \
-    -d "$dir" "${WHEELS[@]}"
+  pyver="${PYVER:-$("$py" -c 'import sys; print(f"{sys.version_info[0]}{sys.version_info[1]}")')}"
+  "$py" -m pip download --no-deps --only-binary=:all: --python-version "$pyver" -d "$dir" "${WHEELS[@]}"
   exit 0
 fi
 
