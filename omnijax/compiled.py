@@ -74,10 +74,13 @@ def _known(items: tuple) -> bool:
 
 
 def jit(fn: Callable, platform: str, prelude: bool = False) -> Callable:
-    """``jax.jit(fn)`` with ``options(platform, prelude)`` (only where there are any)."""
+    """``jax.jit(fn)`` with ``options(platform, prelude)`` (only where there are any), traced with
+    ``platform``'s choices (``backend.traced_for``)."""
     import jax
 
-    opts = options(platform, prelude)
+    from . import backend
+
+    fn, opts = backend.traced_for(platform, fn), options(platform, prelude)
     return jax.jit(fn, compiler_options=opts) if opts else jax.jit(fn)
 
 

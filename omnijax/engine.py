@@ -60,11 +60,10 @@ def rows(cell: Cell | dict, result: dict) -> pd.DataFrame:
     return df
 
 
-def batch(cell: Cell, chunk: int, devices=None) -> int:
+def batch(chunk: int, devices=None, sim=None, inputs=None) -> int:
     """Draws per runner call of a part of ``chunk`` draws: the chunk, capped per backend
     (``runner.batch_size``). Every call of the cell's part flies this shape (``runner.run_draws``)."""
-    cap = runner.batch_size(devices)
-    return chunk if cap is None else min(chunk, cap)
+    return min(chunk, runner.batch_size(devices, sim, inputs))
 
 
 def warm(cell: Cell | dict, chunk: int, devices=None, part: str = "both") -> None:
@@ -75,7 +74,7 @@ def warm(cell: Cell | dict, chunk: int, devices=None, part: str = "both") -> Non
     with precision.scope(cell.sim.dtype):
         sim, inputs = build(cell)
         vector = cell.mode == "bisect" and cell.bisect.reading == "vector"
-        runner.warm(sim, inputs, batch(cell, chunk, devices), devices, vector, part)
+        runner.warm(sim, inputs, batch(chunk, devices, sim, inputs), devices, vector, part)
 
 
 def run_chunk(cell: Cell | dict, draws, devices=None, chunk: int | None = None) -> pd.DataFrame:
@@ -93,7 +92,7 @@ def run_chunk(cell: Cell | dict, draws, devices=None, chunk: int | None = None) 
 
 def _run_chunk(cell: Cell, draws: np.ndarray, devices, chunk: int) -> pd.DataFrame:
     sim, inputs = build(cell)
-    size = batch(cell, chunk, devices)  # draws per runner call on this backend
+    size = batch(chunk, devices, sim, inputs)  # draws per runner call on this backend
     seed, mode, specs = int(cell.seed), cell.mode, list(cell.perturbations)
     # Without random perturbations every draw is the same run: run one, repeat its row.
     same = perturbations.is_deterministic(specs)
