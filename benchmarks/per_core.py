@@ -2,7 +2,7 @@
 
     python benchmarks/per_core.py [--batch 4096] [--uncertainties none,all] [--min-time 10] [--json FILE]
 
-Why (benchmarks/README.md, "XLA:CPU's split fusions"): XLA:CPU's ParallelTaskAssigner cuts each
+Why (docs/performance.md, "XLA:CPU's split fusions"): XLA:CPU's ParallelTaskAssigner cuts each
 large loop fusion into as many tasks as the client's intra-op pool has threads (the process's
 cores, or its device count if larger), so on two cores 150-190 of the step's fusions are split
 in two, and one process with a device per core runs at about 0.94x of two processes pinned to a
@@ -24,7 +24,7 @@ cache load. ``n_ok`` sums the workers' draws that stayed ok: the same draws as c
 batch, so the same count.
 
 This is how a 2-core machine runs the engine fastest; the sweep executors do not yet start
-workers this way (benchmarks/README.md).
+workers this way (docs/performance.md, "XLA:CPU's split fusions").
 """
 from __future__ import annotations
 

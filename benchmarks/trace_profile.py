@@ -15,7 +15,7 @@ calls, time per call, output shape and the number of its operands that are whole
 arrays). Events that are not fusions (copies, the executor's own work) are listed by their kind
 in brackets.
 
-What it showed (benchmarks/README.md, "Time per fusion"): a fusion's time follows the arrays it
+What it showed (docs/performance.md, "Time per fusion"): a fusion's time follows the arrays it
 streams more than its operations: a 12-operation fusion reading nine (B, nu) arrays took almost
 three times as long as a 117-operation one reading a few.
 

@@ -19,7 +19,7 @@ SIZE = 6  # compiled functions kept per cache: ~8.4k memory maps of rollouts, an
 
 # XLA:CPU hands the step's small batched matvecs and 3-term sums to YNNPACK (``ynn_fusion``), one
 # library call each per step; its own loop emitters do them ~10 % faster for the whole step (no lag)
-# and ~13 % with every kind on (benchmarks/README.md, "Scalar library calls and YNNPACK"). An empty list turns them off.
+# and ~13 % with every kind on (docs/performance.md, "Scalar library calls and YNNPACK"). An empty list turns them off.
 CPU_OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": ""}
 
 _caches: list[OrderedDict] = []

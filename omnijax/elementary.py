@@ -1,7 +1,7 @@
 """sin, cos and atan2 for the hot path, in closed form that vectorizes.
 
 XLA:CPU lowers ``jnp.sin``, ``jnp.cos`` and ``jnp.arctan2`` to one scalar library call per element;
-on a 2-core AVX2 EPYC (``benchmarks/README.md``, "Scalar library calls and YNNPACK") a float32
+on a 2-core AVX2 EPYC (``docs/performance.md``, "Scalar library calls and YNNPACK") a float32
 sine costs 1.9 ns, a cosine 2.1 ns and an atan2 10 ns per element, against 0.075 ns for a
 multiply-add, and the step evaluates ~45 sines, ~45 cosines and 4 atan2 per draw. In float32 the functions here are
 Cody-Waite reduction and Cephes' minimax polynomials (``sinf``, ``cosf``, ``atanf``; Moshier,

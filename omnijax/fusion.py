@@ -40,7 +40,7 @@ def kept(fn, *args):
     Only the true branch computes ``fn``; the false one returns ``poison`` of its shapes, so the
     program holds one copy of each kept region, not two (and four of a region kept inside
     another): core.py's chunk program lowers to 0.91 MB of StableHLO instead of 1.33, and XLA
-    compiles it in ~1.4 s less (benchmarks/README.md)."""
+    compiles it in ~1.4 s less (docs/performance.md, "Fusion barriers")."""
     pred = _PRED.get()
     if pred is None:
         return fn(*args)

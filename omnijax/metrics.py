@@ -114,7 +114,7 @@ def count_limits(acc: Acc, alive, range_active, rate_active) -> Acc:
 def add(acc: Acc, tv=None, **terms) -> Acc:
     """acc with the block sums of ``terms`` (names in SUMS) and of ``tv`` (nu,) increased. One array
     per sum: under vmap each is its own (B,) or (B, nu) array, so an add is an elementwise add, not
-    an update of a column of a (B, len(SUMS) + nu) array (benchmarks/README.md, "The carry's sums and
+    an update of a column of a (B, len(SUMS) + nu) array (docs/performance.md, "The carry's sums and
     state")."""
     lo = list(acc.lo)
     for name, x in terms.items():

@@ -5,7 +5,7 @@ so one compilation serves a whole cell, and every cell that shares its static ``
 rows are dealt to the devices in turn, so each device gets its share of the real rows. Draw
 ``i`` always uses the key ``fold_in(PRNGKey(seed), i)``, so rows do not depend on chunk size or
 device count, to round-off: each batch shape and device count is its own XLA program, and the
-chattering metrics amplify a last-bit difference (README, "The Monte Carlo engine").
+chattering metrics amplify a last-bit difference (docs/montecarlo.md, "The Monte Carlo engine").
 """
 from __future__ import annotations
 
@@ -37,7 +37,7 @@ def _chunk_fn(sim: Sim, devices: tuple) -> Callable:
 
 
 # Draws per runner call, per backend. CPU: a draw-step costs 3-7 % more at 4096 draws per device
-# than at 1024, and batch 1024 beats 4096 in core.py (benchmarks/README.md, "Draws per call":
+# than at 1024, and batch 1024 beats 4096 in core.py (docs/performance.md, "Draws per call":
 # measured); a larger call also holds more memory and compacts later. Other backends (GPU) get the whole part in
 # one call: an accelerator's throughput keeps rising with the lanes far past a CPU's, and a part
 # fits its memory (the chunk program's buffers grow by about 650 bytes per draw). Not yet

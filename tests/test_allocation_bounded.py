@@ -230,12 +230,12 @@ def test_bounded_rate_closed_loop_keeps_the_servo_slew_limit():
 
 
 def test_allocation_benchmark_smoke():
-    """benchmarks/allocation.py runs (tiny batch) and its accuracy columns say what the README says:
+    """benchmarks/lab/allocation.py runs (tiny batch) and its accuracy columns say what docs/performance.md says:
     the default Newton solve meets every reachable wrench inside the bounds."""
     import importlib.util
     from pathlib import Path
 
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "allocation.py"
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "lab" / "allocation.py"
     spec = importlib.util.spec_from_file_location("allocation_bench", path)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)

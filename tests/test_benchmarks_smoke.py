@@ -78,9 +78,9 @@ def test_core_bench_tiny(tmp_path):
 
 
 def test_compaction_bench_tiny(tmp_path):
-    """compaction.py end to end: one chunk of 64 rows (compacted per device), a short flight."""
+    """lab/compaction.py end to end: one chunk of 64 rows (compacted per device), a short flight."""
     out = tmp_path / "compaction.json"
-    subprocess.run([sys.executable, str(BENCH / "compaction.py"), "--config", "hedral", "--rows", "64",
+    subprocess.run([sys.executable, str(BENCH / "lab" / "compaction.py"), "--config", "hedral", "--rows", "64",
                     "--real", "64,4", "--duration", "0.6", "--repeats", "1", "--json", str(out)], check=True,
                    cwd=tmp_path, timeout=600, capture_output=True)
     recs = json.loads(out.read_text())

@@ -203,11 +203,11 @@ grid:
 
 
 def test_uif_early_stop_benchmark_tiny(tmp_path):
-    """benchmarks/uif_early_stop.py end to end on a one-cell, two-draw, 1 s search."""
+    """benchmarks/lab/uif_early_stop.py end to end on a one-cell, two-draw, 1 s search."""
     sweep = tmp_path / "uif.yaml"
     sweep.write_text(TINY_UIF)
     out = tmp_path / "uif.json"
-    script = Path(__file__).resolve().parents[1] / "benchmarks" / "uif_early_stop.py"
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "lab" / "uif_early_stop.py"
     subprocess.run([sys.executable, str(script), "--sweep", str(sweep), "--draws", "2", "--cells", "1",
                     "--json", str(out)], check=True, cwd=tmp_path, timeout=900, capture_output=True)
     rec = json.loads(out.read_text())

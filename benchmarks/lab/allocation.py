@@ -1,7 +1,7 @@
 """Bound-aware allocation: accuracy and cost per step of each method, batch 4096, float32; and
 the cost of the full closed-loop step per allocation and per attitude representation.
 
-    python3 benchmarks/allocation.py [--batch 4096] [--configs hedral,tilt,tilt_hedral] [--json FILE]
+    python3 benchmarks/lab/allocation.py [--batch 4096] [--configs hedral,tilt,tilt_hedral] [--json FILE]
                                      [--rollout]      # also the full closed-loop step per allocation
                                      [--attitudes euler,so3]  # ... and per attitude option (with --rollout)
 

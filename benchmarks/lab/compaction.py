@@ -1,6 +1,6 @@
 """The cost of one runner chunk when only some of its rows fly: compaction of decided draws.
 
-    python3 benchmarks/compaction.py [--config tilt_hedral] [--real 256,130,64,10] [--repeats 3] [--rows 256]
+    python3 benchmarks/lab/compaction.py [--config tilt_hedral] [--real 256,130,64,10] [--repeats 3] [--rows 256]
         [--duration 15] [--json FILE]
 
 One chunk of 256 rows (one compiled shape, both host devices, float32, SMC, maneuver 3,

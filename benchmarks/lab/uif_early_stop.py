@@ -1,6 +1,6 @@
 """A reduced ``omnijax sweep sweeps/paper_uif.yaml``, timed with and without early stopping.
 
-    python benchmarks/uif_early_stop.py [--sweep sweeps/paper_uif.yaml] [--draws 64] [--cells 2]
+    python benchmarks/lab/uif_early_stop.py [--sweep sweeps/paper_uif.yaml] [--draws 64] [--cells 2]
         [--pick-seed 0] [--cell-ids c0004,c0017] [--before DIR] [--repeats 1] [--order before,after]
         [--json FILE]
 
@@ -34,7 +34,7 @@ import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def pick_cells(sweep_path: str, draws: int, n_cells: int, seed: int, ids: list[str] | None):

@@ -22,7 +22,7 @@ defaults). Its projection P_C is per rotor and in closed form:
   then the radius. With beta's range +-90 deg (the default) the beta condition is void and the
   composition is exact; with a narrower beta range it is a composition of exact projections.
 
-Method (``solve_newton``, chosen by measurement, benchmarks/README.md): (1) is solved through the
+Method (``solve_newton``, chosen by measurement, docs/performance.md): (1) is solved through the
 dual of its penalised, row-weighted form
 
     min_v 1/2 ||v||^2 + 1/(2 eps) ||S (G_b v - w)||^2,  v in C                      (2)
@@ -69,7 +69,7 @@ ALLOCATIONS = ("min_norm", "bounded", "bounded_rate")
 (1) within the range bounds and the actuators' rate limits over one control period."""
 
 ITERATIONS = 40  # Dykstra iterations (reference method only)
-NEWTON_STEPS = 3  # semismooth Newton steps: 3 solve every reachable case measured, 2 miss 0.15 % (benchmarks/README.md)
+NEWTON_STEPS = 3  # semismooth Newton steps: 3 solve every reachable case measured, 2 miss 0.15 % (docs/performance.md)
 MOMENT_WEIGHT = 10.0  # S = diag(1, 1, 1, 10, 10, 10): a 1 N m moment error counts as a 10 N force error
 EPS = {"float32": 1e-8, "float64": 1e-12}  # penalty eps, relative to the largest diagonal of G~ G~^T, per dtype
 
@@ -235,7 +235,7 @@ def solve(cfg, bm: BoundedModel, v_star, lo, hi, iterations: int = ITERATIONS):
     """Dykstra's iteration for (1) from x_0 = 0: returns x_N in C. ``v_star`` = G_b^+ w, so
     P_A(x) = N x + v* with N the null-space projector. ``iterations`` is static (a fixed trip count).
     Kept as the reference method: it converges to (1) but needs ~1000 iterations near the edge
-    of a servo range (benchmarks/README.md); ``solve_newton`` is used."""
+    of a servo range (docs/performance.md); ``solve_newton`` is used."""
 
     def body(_, carry):
         x, q = carry
