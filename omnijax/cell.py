@@ -313,6 +313,17 @@ def check(settings: dict | Cell):
         return engine.build(cell)[0]
 
 
+def physics_warnings(settings: dict | Cell) -> list[str]:
+    """What is physically unsound about a cell that is valid (``perturbations.unsound``): each a
+    reason and its fix. A sweep warns about them and still runs."""
+    from . import configs, perturbations
+
+    cell = Cell.from_dict(settings)
+    control_dt = cell.sim.control_dt or cell.sim.dt
+    servos = configs.get_config(cell.config).n_servos > 0
+    return perturbations.unsound(list(cell.perturbations), control_dt, servos)
+
+
 # --- running -------------------------------------------------------------------------------------
 
 def run_rows(settings: dict | Cell, draws, devices=None, chunk: int | None = None):

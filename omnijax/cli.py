@@ -230,12 +230,23 @@ def _fail(message: str, code: int, as_json: bool) -> int:
     return code
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None, _plain=warnings.showwarning):
+    """A sweep's warnings as one line on stderr (``omnijax: warning: ...``); others as Python shows them."""
+    from .sweep.schema import SweepWarning
+
+    if issubclass(category, SweepWarning):
+        print(f"omnijax: warning: {message}", file=sys.stderr if file is None else file)
+    else:
+        _plain(message, category, filename, lineno, file, line)
+
+
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     from .sweep.executors import host_device_flags
 
     host_device_flags()  # before jax is imported
     warnings.filterwarnings("ignore", message="Explicitly requested dtype float64")
+    warnings.showwarning = _show_warning
     parser = _parser()
     try:
         import argcomplete

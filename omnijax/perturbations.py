@@ -287,6 +287,48 @@ def actuator_dynamics(specs) -> bool:
     return any(s["kind"] in LAGGED or KINDS[s["kind"]].acts_on == "actuators" for s in normalize(specs))
 
 
+GYRO_FIX = ("give the actuators their bandwidth, e.g. {kind: bldc_delay, magnitude: 0.02} (a BLDC motor, ESC and "
+            "propeller: 20-50 ms) and {kind: servo_delay, reading: lag, magnitude: 0.02, rate_limit: 10.47} (a "
+            "hobby servo: 0.1 s per 60 deg), as sweeps/montecarlo.yaml does")
+
+
+def unsound(specs, control_dt: float, servos: bool = True) -> list[str]:
+    """Why these specs are physically unsound, if they are (an empty list if not): the gyroscopic
+    reaction -(omega_B x h + dh/dt) with instantaneous actuators. A rotor whose speed, or a servo
+    whose angle, changes within one control period hands the body the angular impulse
+    J_r Delta(omega_n a_n), which real motors and servos spread over their time constant; the
+    controller does not model it, and at high gain the loop diverges (docs/montecarlo.md).
+    Instantaneous: no lag (bldc_delay off, or its smallest time constant below ``control_dt``) and
+    no finite rate limit; for servos, a slew_rate reading or a rate_limit bounds the rate."""
+    specs = normalize(specs)
+    on = {s["kind"]: s for s in specs}
+    if "gyroscopic" not in on or _dist(on["gyroscopic"]["magnitude"], "gyroscopic")[0] <= 0:
+        return []
+
+    def tau(name):
+        s = on.get(name)
+        if s is None:
+            return 0.0, math.inf
+        lo = _dist(s["magnitude"], name)[0]
+        if name == "servo_delay":
+            if s["reading"] == "slew_rate":
+                return 0.0, (math.pi / 3) / lo
+            lo = lo if s["reading"] == "lag" else 0.0
+        return lo, s["rate_limit"]
+
+    jumps = []
+    for name, what in (("bldc_delay", "rotor speeds"), ("servo_delay", "servo angles")):
+        t, rate = tau(name)
+        if (servos or name == "bldc_delay") and t < control_dt and math.isinf(rate):
+            jumps.append(f"{what} ({name} {'off' if name not in on else f'time constant {t:g} s'})")
+    if not jumps:
+        return []
+    return [f"the gyroscopic reaction with instantaneous {' and '.join(jumps)}: a change within one control "
+            f"period ({control_dt:g} s) hands the body an angular impulse J_r Delta(omega a) that real actuators "
+            f"spread over their time constant; the controller does not model it, and at high gain the loop "
+            f"diverges. To fly real actuators, {GYRO_FIX}"]
+
+
 def max_delay_steps(specs, dt: float) -> int:
     """Static length of the transport-delay line for these specs."""
     steps = [0]

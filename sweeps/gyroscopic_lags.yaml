@@ -1,4 +1,4 @@
-# The gyroscopic reaction against actuator bandwidth (README, "Monte Carlo"): Hedral, SMC,
+# The gyroscopic reaction against actuator bandwidth (docs/montecarlo.md): Hedral, SMC,
 # maneuver 3, at three gains, with the gyroscopic kind on instantaneous actuators, on 20 ms
 # rotor and servo lags, and the lags alone. Every kind here is deterministic: one flight per cell.
 name: gyroscopic_lags

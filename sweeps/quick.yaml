@@ -1,5 +1,6 @@
 # A quick robustness check: two airframes, SMC, maneuver 3, nominal against uncertain plant.
-# Runs in well under a minute on a laptop CPU (two compilations, one per configuration).
+# About 1.5 min on an idle 2-core CPU, 2-3 min on a shared one: mostly XLA compiling two rollouts, one per
+# configuration (set JAX_COMPILATION_CACHE_DIR to keep them across runs).
 name: quick
 description: >
   Hedral and Tilt-Hedral with SMC on maneuver 3 for 10 s, nominal and with mass, inertia

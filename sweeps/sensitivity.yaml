@@ -1,4 +1,4 @@
-# Global sensitivity (issue 12): which uncertainty drives the response when all twelve of the
+# Global sensitivity: which uncertainty drives the response when all twelve of the
 # paper's kinds act at once. Every kind is on, its magnitude a factor over its range (from
 # absent to the paper's worst value; the servo slew time from a fast servo to the paper's
 # 0.4 s per 60 deg); Saltelli sampling of N = 1024 base samples, N (D + 2) = 14336 flights;
@@ -6,9 +6,8 @@
 # rms_att_deg, npcf and the pass indicator at the designed gain kappa_o = 1 (the relative
 # criterion of paper_uif.yaml against the nominal plant at kappa_o). Signs and per-actuator
 # structure come from draw 0's key, so each flight is a deterministic function of the factors.
-# 10 s flights (evaluation window 5-10 s) at dt = 1 ms, to fit 10 min on 2 CPU cores: measured
-# 413 s for the 14336 flights (14 parts of 1024, 12-40 s each as the machine's load varied) + 5 s
-# for the indices (5 outputs x 1000 bootstrap resamples).
+# 10 s flights (evaluation window 5-10 s) at dt = 1 ms, to keep it within minutes on 2 CPU cores
+# (its time and what it finds: docs/sensitivity.md).
 name: sensitivity
 description: Sobol' indices of the twelve uncertainty kinds acting together, Hedral, SMC, maneuver 3, kappa_o = 1.
 seed: 0

@@ -304,3 +304,59 @@ def test_sensitivity_mode_keys(tmp_path):
              "grid.perturbations: mode sensitivity: every perturbation set needs the same number of kinds"),
             ("chunk: 8", "chunk: 8\nbisect: {kappa_o: 1}", "bisect: only used with mode: bisect")]:
         assert expected in error(write(tmp_path, SENS.replace(old, new))), (old, new)
+
+
+GYRO = """\
+name: gyro
+sim: {duration: 0.5, dt: 1.0e-3, eval_start: 0.0}
+grid:
+  config: [CONFIG]
+  perturbations:
+    - [mass]
+    - [gyroscopic]
+    - [gyroscopic, {kind: bldc_delay, magnitude: 0.03}, {kind: servo_delay, reading: lag, magnitude: 0.01}]
+    - [gyroscopic, bldc_delay, servo_delay]
+    - [gyroscopic, {kind: bldc_delay, magnitude: {uniform: [0.0005, 0.03]}}, {kind: servo_delay, reading: transport}]
+"""
+
+
+def test_gyroscopic_reaction_with_instantaneous_actuators_warns_and_still_runs(tmp_path):
+    """The gyroscopic reaction with an actuator that changes within one control period: a
+    SweepWarning that names the file, the cells, which actuators and the fix; the sweep stays
+    valid. Real bandwidths (a 30 ms rotor lag, a 10 ms servo lag) do not warn; the paper's
+    100 us BLDC lag does (below the 1 ms control period), its servo slew rate does not (a bounded
+    rate); a transport delay or a lag range reaching below the period warns."""
+    path = write(tmp_path, GYRO.replace("CONFIG", "hedral"))
+    with pytest.warns(schema.SweepWarning) as record:
+        sims = sweep.check_cells(sweep.load(path), str(path))
+    assert len(sims) == 5
+    msgs = [str(w.message) for w in record if issubclass(w.category, schema.SweepWarning)]
+    assert len(msgs) == 3, msgs
+    both, rotors, servos = msgs
+    assert both.startswith(f"{path}: cell c0001: the gyroscopic reaction with instantaneous rotor speeds "
+                           "(bldc_delay off) and servo angles (servo_delay off)")
+    assert rotors.startswith(f"{path}: cell c0003: the gyroscopic reaction with instantaneous rotor speeds "
+                             "(bldc_delay time constant 0.0001 s):")
+    assert "bldc_delay time constant 0.0005 s" in servos and "servo angles (servo_delay time constant 0 s)" in servos
+    for m in msgs:
+        assert "control period (0.001 s)" in m and "{kind: bldc_delay, magnitude: 0.02}" in m and "\n" not in m
+
+
+def test_gyroscopic_warning_on_an_airframe_without_servos(tmp_path):
+    """The hexarotor has no servos: only its rotors can jump."""
+    path = write(tmp_path, GYRO.replace("CONFIG", "hexarotor"))
+    with pytest.warns(schema.SweepWarning) as record:
+        sweep.check_cells(sweep.load(path), str(path))
+    msgs = [str(w.message) for w in record if issubclass(w.category, schema.SweepWarning)]
+    assert len(msgs) == 3 and all("servo angles" not in m for m in msgs), msgs
+    assert "cell c0001: the gyroscopic reaction with instantaneous rotor speeds (bldc_delay off):" in msgs[0]
+
+
+def test_cli_validate_prints_the_warning_and_succeeds(tmp_path, capsys):
+    from omnijax import cli
+
+    path = write(tmp_path, GYRO.replace("CONFIG", "hedral"))
+    assert cli.main(["validate", str(path)]) == 0
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.startswith("omnijax: warning: ")]
+    assert len(lines) == 3 and lines[0].startswith(f"omnijax: warning: {path}: cell c0001: the gyroscopic"), err

@@ -14,9 +14,10 @@ from __future__ import annotations
 
 import itertools
 import json
+import warnings
 
 from .. import cell as core
-from .schema import AXES, AXIS_DEFAULTS, SweepError
+from .schema import AXES, AXIS_DEFAULTS, SweepError, SweepWarning
 
 
 def coordinates(sweep: dict) -> list[dict]:
@@ -135,19 +136,25 @@ def cells(sweep: dict) -> list[dict]:
 
 def check_cells(sweep: dict, source: str, cells_: list[dict] | None = None) -> dict:
     """Build every cell (``omnijax.cell.check``: no compilation); returns {cell_id: its static
-    part}. Raises SweepError naming the file, the cell and its grid coordinates."""
+    part}. Raises SweepError naming the file, the cell and its grid coordinates; warns
+    (``SweepWarning``, once per reason, naming the cells) about cells that are valid but physically
+    unsound (``omnijax.cell.physics_warnings``)."""
     cells_ = cells(sweep) if cells_ is None else cells_
     coords = coordinates(sweep)
-    seen, sims = {}, {}
+    seen, sims, unsound = {}, {}, {}
     for cell, coord in zip(cells_, coords):
         key = json.dumps({k: v for k, v in cell.items() if k not in ("labels", "cell_id")}, sort_keys=True)
         if key not in seen:
             try:
-                seen[key] = core.check(cell)
+                seen[key] = (core.check(cell), core.physics_warnings(cell))
             except (ValueError, TypeError) as err:
                 where = ", ".join(f"{path}={val!r}" for val, path in coord.values() if path)
                 raise SweepError(f"{source}: cell {cell['cell_id']} ({where}): {err}") from None
-        sims[cell["cell_id"]] = seen[key]
+        sims[cell["cell_id"]] = seen[key][0]
+        for reason in seen[key][1]:
+            unsound.setdefault(reason, []).append(cell["cell_id"])
+    for reason, ids in unsound.items():
+        warnings.warn(f"{source}: cell{'s' * (len(ids) > 1)} {', '.join(ids)}: {reason}", SweepWarning, stacklevel=2)
     return sims
 
 

@@ -30,6 +30,11 @@ class SweepError(ValueError):
     """A sweep file that cannot run; the message says where and why."""
 
 
+class SweepWarning(UserWarning):
+    """A sweep file that runs, but one of whose cells is physically unsound; the message says
+    which cells, why, and the fix."""
+
+
 def _fail(source, path, msg):
     raise SweepError(f"{source}: {path}: {msg}" if path else f"{source}: {msg}")
 
