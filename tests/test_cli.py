@@ -38,8 +38,11 @@ SHIPPED = {"quick": "8 cells x 64 draws = 512 draws", "maneuvers": "4 cells x 1 
 @pytest.mark.parametrize("name", sorted(SHIPPED))
 def test_shipped_sweeps_validate(capsys, name):
     assert cli.main(["validate", str(ROOT / "sweeps" / f"{name}.yaml")]) == 0
-    out = capsys.readouterr().out
+    out, err = capsys.readouterr()
     assert SHIPPED[name] in out and ("c0001" in out or name == "sensitivity")  # sensitivity: one cell
+    # the two sweeps that measure the gyroscopic reaction on instantaneous actuators warn; the showcase flies
+    # real actuator bandwidths and does not
+    assert ("omnijax: warning:" in err) == (name in ("paper_uif", "gyroscopic_lags")), err
     assert "share the same labels" not in out  # every cell is told apart by its labels (kappa too)
 
 
