@@ -302,7 +302,10 @@ def unsound(specs, control_dt: float, servos: bool = True) -> list[str]:
     no finite rate limit; for servos, a slew_rate reading or a rate_limit bounds the rate."""
     specs = normalize(specs)
     on = {s["kind"]: s for s in specs}
-    if "gyroscopic" not in on or _dist(on["gyroscopic"]["magnitude"], "gyroscopic")[0] <= 0:
+    if "gyroscopic" not in on:
+        return []
+    lo, hi, mu, sd, normal = _dist(on["gyroscopic"]["magnitude"], "gyroscopic")
+    if not (mu != 0 or sd > 0 if normal else lo != 0 or hi != 0):  # a J_r scale that is never nonzero
         return []
 
     def tau(name):

@@ -40,9 +40,9 @@ def test_shipped_sweeps_validate(capsys, name):
     assert cli.main(["validate", str(ROOT / "sweeps" / f"{name}.yaml")]) == 0
     out, err = capsys.readouterr()
     assert SHIPPED[name] in out and ("c0001" in out or name == "sensitivity")  # sensitivity: one cell
-    # the two sweeps that measure the gyroscopic reaction on instantaneous actuators warn; the showcase flies
-    # real actuator bandwidths and does not
-    assert ("omnijax: warning:" in err) == (name in ("paper_uif", "gyroscopic_lags")), err
+    # the sweeps that measure the gyroscopic reaction on instantaneous actuators warn (sensitivity's factors
+    # range from no lag); the showcase flies real actuator bandwidths and does not
+    assert ("omnijax: warning:" in err) == (name in ("paper_uif", "gyroscopic_lags", "sensitivity")), err
     assert "share the same labels" not in out  # every cell is told apart by its labels (kappa too)
 
 

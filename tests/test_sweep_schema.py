@@ -317,39 +317,47 @@ grid:
     - [gyroscopic, {kind: bldc_delay, magnitude: 0.03}, {kind: servo_delay, reading: lag, magnitude: 0.01}]
     - [gyroscopic, bldc_delay, servo_delay]
     - [gyroscopic, {kind: bldc_delay, magnitude: {uniform: [0.0005, 0.03]}}, {kind: servo_delay, reading: transport}]
+    - [{kind: gyroscopic, magnitude: 0.0}]
+    - [{kind: gyroscopic, magnitude: {uniform: [0.0, 1.0]}}, {kind: servo_delay, reading: lag, magnitude: 0.02}]
 """
+
+
+def _warnings(path) -> dict:
+    """{'cell c0001' or 'cells c0001, c0006': message} of the SweepWarnings of checking a file's cells."""
+    with pytest.warns(schema.SweepWarning) as record:
+        sims = sweep.check_cells(sweep.load(path), str(path))
+    assert len(sims) == 7
+    msgs = [str(w.message) for w in record if issubclass(w.category, schema.SweepWarning)]
+    for m in msgs:
+        assert m.startswith(f"{path}: cell") and "\n" not in m, m
+        assert "control period (0.001 s)" in m and "{kind: bldc_delay, magnitude: 0.02}" in m, m
+    return {m.split(": ")[1]: m for m in msgs}
 
 
 def test_gyroscopic_reaction_with_instantaneous_actuators_warns_and_still_runs(tmp_path):
     """The gyroscopic reaction with an actuator that changes within one control period: a
     SweepWarning that names the file, the cells, which actuators and the fix; the sweep stays
-    valid. Real bandwidths (a 30 ms rotor lag, a 10 ms servo lag) do not warn; the paper's
-    100 us BLDC lag does (below the 1 ms control period), its servo slew rate does not (a bounded
-    rate); a transport delay or a lag range reaching below the period warns."""
-    path = write(tmp_path, GYRO.replace("CONFIG", "hedral"))
-    with pytest.warns(schema.SweepWarning) as record:
-        sims = sweep.check_cells(sweep.load(path), str(path))
-    assert len(sims) == 5
-    msgs = [str(w.message) for w in record if issubclass(w.category, schema.SweepWarning)]
-    assert len(msgs) == 3, msgs
-    both, rotors, servos = msgs
-    assert both.startswith(f"{path}: cell c0001: the gyroscopic reaction with instantaneous rotor speeds "
-                           "(bldc_delay off) and servo angles (servo_delay off)")
-    assert rotors.startswith(f"{path}: cell c0003: the gyroscopic reaction with instantaneous rotor speeds "
-                             "(bldc_delay time constant 0.0001 s):")
-    assert "bldc_delay time constant 0.0005 s" in servos and "servo angles (servo_delay time constant 0 s)" in servos
-    for m in msgs:
-        assert "control period (0.001 s)" in m and "{kind: bldc_delay, magnitude: 0.02}" in m and "\n" not in m
+    valid. Real bandwidths (a 30 ms rotor lag, a 10 ms servo lag) do not warn, nor a J_r scale of
+    0; the paper's 100 us BLDC lag does (below the 1 ms control period), its servo slew rate does
+    not (a bounded rate); a transport delay, a lag range reaching below the period, or a J_r scale
+    that can be nonzero warns."""
+    w = _warnings(write(tmp_path, GYRO.replace("CONFIG", "hedral")))
+    assert sorted(w) == ["cell c0001", "cell c0003", "cell c0004", "cell c0006"], list(w)
+    assert ": the gyroscopic reaction with instantaneous rotor speeds (bldc_delay off) and servo angles " \
+           "(servo_delay off): a change within one control period" in w["cell c0001"]
+    assert "instantaneous rotor speeds (bldc_delay time constant 0.0001 s): " in w["cell c0003"]
+    assert "rotor speeds (bldc_delay time constant 0.0005 s) and servo angles (servo_delay time constant 0 s)" \
+           in w["cell c0004"]
+    assert "instantaneous rotor speeds (bldc_delay off): " in w["cell c0006"]
 
 
 def test_gyroscopic_warning_on_an_airframe_without_servos(tmp_path):
-    """The hexarotor has no servos: only its rotors can jump."""
-    path = write(tmp_path, GYRO.replace("CONFIG", "hexarotor"))
-    with pytest.warns(schema.SweepWarning) as record:
-        sweep.check_cells(sweep.load(path), str(path))
-    msgs = [str(w.message) for w in record if issubclass(w.category, schema.SweepWarning)]
-    assert len(msgs) == 3 and all("servo angles" not in m for m in msgs), msgs
-    assert "cell c0001: the gyroscopic reaction with instantaneous rotor speeds (bldc_delay off):" in msgs[0]
+    """The hexarotor has no servos: only its rotors can jump; cells with the same reason share one
+    warning."""
+    w = _warnings(write(tmp_path, GYRO.replace("CONFIG", "hexarotor")))
+    assert sorted(w) == ["cell c0003", "cell c0004", "cells c0001, c0006"], list(w)
+    assert all("servo angles" not in m for m in w.values())
+    assert "instantaneous rotor speeds (bldc_delay off): " in w["cells c0001, c0006"]
 
 
 def test_cli_validate_prints_the_warning_and_succeeds(tmp_path, capsys):
@@ -359,4 +367,4 @@ def test_cli_validate_prints_the_warning_and_succeeds(tmp_path, capsys):
     assert cli.main(["validate", str(path)]) == 0
     err = capsys.readouterr().err
     lines = [ln for ln in err.splitlines() if ln.startswith("omnijax: warning: ")]
-    assert len(lines) == 3 and lines[0].startswith(f"omnijax: warning: {path}: cell c0001: the gyroscopic"), err
+    assert len(lines) == 4 and lines[0].startswith(f"omnijax: warning: {path}: cell c0001: the gyroscopic"), err
