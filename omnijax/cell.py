@@ -226,6 +226,17 @@ def structure(settings: dict | Cell):
     return of(check(settings))
 
 
+def physics_warnings(settings: dict | Cell) -> list[str]:
+    """What is physically unsound about a cell that is valid (``perturbations.unsound``): each a
+    reason and its fix. A sweep warns about them and still runs."""
+    from . import configs, perturbations
+
+    cell = Cell.from_dict(settings)
+    control_dt = cell.sim.control_dt or cell.sim.dt
+    servos = configs.get_config(cell.config).n_servos > 0
+    return perturbations.unsound(list(cell.perturbations), control_dt, servos)
+
+
 # --- running -------------------------------------------------------------------------------------
 
 def warm(settings: dict | Cell, chunk: int, devices=None, part: str = "both") -> None:
