@@ -204,15 +204,16 @@ def step_body(sim, cell, batch: int):
     keys = jax.vmap(lambda i: perturbations.draw_key(jnp.uint32(0), i))(jnp.arange(batch, dtype=jnp.uint32))
     fn = jax.vmap(lambda k, key: R.rollout(sim, cell, k, key))
     cj = jax.make_jaxpr(fn)(jnp.ones(batch, cell.nominal.m.dtype), keys)
-    # The time loop is a scan over blocks of a scan over control steps (rollout.BLOCK_STEPS).
-    block = min(R.BLOCK_STEPS, sim.n_steps)
+    # The time loop is a while loop over blocks (their count traced) of a scan over control steps.
+    block = sim.block_steps
 
     def scans(jaxpr, length):
         return [e for e in jaxpr.eqns if e.primitive.name == "scan" and e.params["length"] == length]
 
-    inner = [i for o in scans(cj.jaxpr, -(-sim.n_steps // block)) for i in scans(o.params["jaxpr"].jaxpr, block)]
+    loops = [o.params["body_jaxpr"].jaxpr for o in cj.jaxpr.eqns if o.primitive.name == "while"]
+    inner = [i for body in loops for i in scans(body, block)]
     if len(inner) != 1:
-        raise RuntimeError(f"expected one top-level scan over blocks holding a scan of {block} control steps, "
+        raise RuntimeError(f"expected one top-level while loop over blocks holding a scan of {block} control steps, "
                            f"found {len(inner)}")
     return inner[0].params["jaxpr"], fn, (jnp.ones(batch, cell.nominal.m.dtype), keys)
 

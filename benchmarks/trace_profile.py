@@ -4,7 +4,7 @@ profiler's trace, attributed to the omnijax functions that traced it.
     python3 benchmarks/trace_profile.py [--uncertainties all] [--batch 4096] [--duration 0.3]
                                         [--by function|stage|fusion|compile] [--top 30]
 
-The program is ``core.py``'s timed one (``runner._chunk_fn`` on every local device), compiled,
+The program is the flight of ``core.py``'s timed chunk (``runner._programs``: its time loop), compiled,
 run once to warm up, then once under ``jax.profiler.trace``. XLA:CPU's thunk executor records
 every operation it runs (a fusion, a conditional, a loop) as a trace event per device thread;
 an event's self time is its duration less that of the events nested in it. Each fusion's self
@@ -104,12 +104,17 @@ def attribute(events: list, text: str, by: str = "function") -> dict:
 
 
 def _lowered(unc: str, batch: int, duration: float):
-    """(core.py's chunk program lowered for ``batch`` draws, its arguments)."""
-    from omnijax import runner
+    """(core.py's flight program, the time loop of its chunk (``runner._programs``), lowered for
+    ``batch`` draws, its arguments: the prelude's outputs, from one call of the prelude)."""
+    from omnijax import rollout, runner
     sim, cell = core.make(batch, unc, duration)
-    fn = runner._chunk_fn(sim, runner.local_devices(1 if batch < len(jax.local_devices()) else None))
+    cell = runner.with_span(sim, cell)
+    prelude, flight = runner._programs(rollout.structure(sim),
+                                       runner.local_devices(1 if batch < len(jax.local_devices()) else None))
     args = core.chunk_args(cell, batch)
-    return fn.lower(*args), args
+    lanes, carry, _ = prelude(*args)
+    fargs = (cell, lanes, carry, args[1])
+    return flight.lower(*fargs), fargs
 
 
 def _profiled(fn) -> tuple:
@@ -142,7 +147,12 @@ def compile_phases(unc: str, batch: int) -> tuple[collections.Counter, collectio
     cache is cleared first, so it is a real one."""
     lowered, _ = _lowered(unc, batch, 0.02)
     jax.clear_caches()
-    _, events, wall = _profiled(lowered.compile)
+    enabled = jax.config.jax_enable_compilation_cache
+    jax.config.update("jax_enable_compilation_cache", False)  # a real compilation, not a load from disk
+    try:
+        _, events, wall = _profiled(lowered.compile)
+    finally:
+        jax.config.update("jax_enable_compilation_cache", enabled)
     own, calls = self_times(events)
     total = collections.Counter()
     for e in events:

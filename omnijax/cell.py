@@ -239,11 +239,11 @@ def physics_warnings(settings: dict | Cell) -> list[str]:
 
 # --- running -------------------------------------------------------------------------------------
 
-def warm(settings: dict | Cell, chunk: int, devices=None, part: str = "both") -> None:
+def warm(settings: dict | Cell, chunk: int, devices=None) -> None:
     """Compile (or load) the programs of a part of ``chunk`` draws of a cell (``engine.warm``)."""
     from . import engine
 
-    engine.warm(Cell.from_dict(settings), chunk, devices=devices, part=part)
+    engine.warm(Cell.from_dict(settings), chunk, devices=devices)
 
 
 def run_rows(settings: dict | Cell, draws, devices=None, chunk: int | None = None):

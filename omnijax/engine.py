@@ -66,15 +66,14 @@ def batch(chunk: int, devices=None, sim=None, inputs=None) -> int:
     return min(chunk, runner.batch_size(devices, sim, inputs))
 
 
-def warm(cell: Cell | dict, chunk: int, devices=None, part: str = "both") -> None:
+def warm(cell: Cell | dict, chunk: int, devices=None) -> None:
     """Compile (or load) the programs that ``run_chunk(cell, draws of a part of chunk, devices)``
-    flies (``runner.warm``; ``part``: 'prelude', 'flight' or 'both'), without flying: the sweep
-    runner's compile-ahead."""
+    flies (``runner.warm``), without flying: the sweep runner's compile-ahead."""
     cell = Cell.from_dict(cell)
     with precision.scope(cell.sim.dtype):
         sim, inputs = build(cell)
         vector = cell.mode == "bisect" and cell.bisect.reading == "vector"
-        runner.warm(sim, inputs, batch(chunk, devices, sim, inputs), devices, vector, part)
+        runner.warm(sim, inputs, batch(chunk, devices, sim, inputs), devices, vector)
 
 
 def run_chunk(cell: Cell | dict, draws, devices=None, chunk: int | None = None) -> pd.DataFrame:

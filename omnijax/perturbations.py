@@ -425,10 +425,12 @@ class Draw(NamedTuple):
 
 
 def sample(ps: PerturbationSet, nominal: Params, limits, key, nu: int, dt: float, n_dist: int, dist_dt=None,
-           q=None, n_rotors: int = 4):
+           q=None, n_rotors: int = 4, n_used=None):
     """One draw: (Draw, dict of the sampled physical values). ``limits`` = (lo, hi) (nu,), the
     first ``n_rotors`` inputs rotor speeds and the rest servo angles; ``q`` (K,) quantiles of the
-    magnitudes (NaN: random), see ``_sample``."""
+    magnitudes (NaN: random), see ``_sample``. ``n_dist`` is the sequences' length (a
+    capacity, static); ``n_used`` (traced; None: ``n_dist``) how many of their values the flight reads,
+    over which the sampled means are taken."""
     on = lambda name: ps.on[INDEX[name]]  # noqa: E731
     f = nominal.m.dtype
     q = no_quantiles(f) if q is None else q
@@ -492,6 +494,8 @@ def sample(ps: PerturbationSet, nominal: Params, limits, key, nu: int, dt: float
                  lambda: on("random_disturbance") * _horizontal(*_draw(ps, i_rd, key, (n_dist, 2), q[i_rd]),
                                                                 _direction(key, i_rd, n_dist, f), ps.rd_direction),
                  (n_dist, 2))
+    if n_used is not None:  # the values past the flight's are never read: zero, so that sums are the flight's
+        xi = jnp.where((jnp.arange(n_dist) < n_used)[:, None], xi, 0.0)
     a_seq = jnp.concatenate([xi * nominal.g, jnp.zeros((n_dist, 1), f)], axis=1)
 
     def gusts():  # Dryden gusts, generated once per draw at the disturbance rate, by a scan of their own
@@ -515,6 +519,9 @@ def sample(ps: PerturbationSet, nominal: Params, limits, key, nu: int, dt: float
         registered[f"{name}_value"] = value if value.ndim == 0 else value[0]
     plant = draw.plant
 
+    def mean(seq):  # over the values the flight reads (the others are zero), times 1/n as XLA divides by a constant
+        return seq.mean() if n_used is None else jnp.sum(seq) * (1.0 / n_used)
+
     def servo(arr):  # the first servo's setting (all servos share it); without servos NaN (0 steps of delay)
         return arr[nr] if ns else jnp.zeros((), arr.dtype) if arr.dtype == jnp.int32 else jnp.asarray(jnp.nan, f)
 
@@ -522,7 +529,7 @@ def sample(ps: PerturbationSet, nominal: Params, limits, key, nu: int, dt: float
                   k_f_plant=plant.k_f, k_m_plant=plant.k_m, J_r_plant=plant.J_r, e_plant=plant.e, e_ctrl=ctrl.e,
                   tau_bldc=tau[0], tau_servo=servo(tau), delay_steps_bldc=delay[0], delay_steps_servo=servo(delay),
                   rate_servo=servo(rate), xi_const_x=xi_c[0], xi_const_y=xi_c[1],
-                  xi_rand_mean_x=xi[:, 0].mean(), xi_rand_mean_y=xi[:, 1].mean(),
+                  xi_rand_mean_x=mean(xi[:, 0]), xi_rand_mean_y=mean(xi[:, 1]),
                   M_d_x=M_d[0], M_d_y=M_d[1], M_d_z=M_d[2])
     values.update({f"bldc_gain_{i + 1}": act.gain[i] for i in range(nr)})
     values.update({f"servo_gain_{i + 1}": act.gain[nr + i] for i in range(ns)})

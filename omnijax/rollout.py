@@ -337,8 +337,10 @@ def prepare(sim: Sim, cell: CellInputs, kappa, key, quantiles=None, bounds=None)
     """(Lane, initial Carry, sampled values dict) of one draw (``rollout``'s arguments)."""
     cfg, nu, f = sim.cfg, sim.cfg.nv, cell.nominal.m.dtype
     dt_c = jnp.asarray(sim.dt_c, f)
+    sp = numbers(sim, cell)
     draw, sampled = perturbations.sample(cell.pert, cell.nominal, cell.limits, key, nu, sim.dt, seq_len(sim),
-                                         numbers(sim, cell).dist_dt, quantiles, cfg.n_rotors)
+                                         sp.dist_dt, quantiles, cfg.n_rotors,
+                                         (sp.n_steps * sim.n_sub + sp.dist_every - 1) // sp.dist_every)
     rg = control.robust_gain(sim.controller)  # the gain kappa scales (None: kappa does nothing)
     gains = cell.gains if rg is None else cell.gains._replace(**{rg: getattr(cell.gains, rg) * gain_scale(kappa, f)})
     # The allocation knows the actuator ranges and the actuators' rate limits over one control period.
@@ -496,7 +498,8 @@ def rollout_batch(sim: Sim, cell: CellInputs, kappas, keys, quantiles=None, boun
 
 
 def fly_batch(sim: Sim, cell: CellInputs, lanes: Lane, carry: Carry, kappas):
-    """The prepared draws' time loops (``fly``, vmapped) and their metrics, in which decided draws stop
+    """The prepared draws' time loops (``fly``, vmapped) and their metrics (and, recording, their
+    time series: (metrics, series)), in which decided draws stop
     costing time: under vmap a loop runs every lane while any lane is undecided, so once at most
     w lanes are (``compaction_windows``), those are gathered into a batch of w and the loop goes
     on with it alone; their carries are scattered back at the end. Each draw runs exactly the
@@ -507,7 +510,9 @@ def fly_batch(sim: Sim, cell: CellInputs, lanes: Lane, carry: Carry, kappas):
 
 def _fly_batch(sim: Sim, cell: CellInputs, lanes: Lane, carry: Carry, kappas):
     n = kappas.shape[0]
-    if sim.record or not sim.early_stop or not compaction_windows(n):
+    if sim.record:  # the metrics and the time series
+        return jax.vmap(lambda lane, c, k: fly(sim, cell, lane, c, k))(lanes, carry, kappas)
+    if not sim.early_stop or not compaction_windows(n):
         return jax.vmap(lambda lane, c, k: fly(sim, cell, lane, c, k)[0])(lanes, carry, kappas)
     und = jax.vmap(lambda lane, c, b: undecided(sim, cell, lane, c, b), in_axes=(0, 0, None))
     blk = jax.vmap(lambda lane, c, b: run_block(sim, cell, lane, c, b)[0], in_axes=(0, 0, None))

@@ -15,7 +15,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+from jax.sharding import Mesh, PartitionSpec as P
 
 from . import cache, chunks, compiled, defaults as D, perturbations
 from .metrics import DECIDABLE
@@ -54,8 +54,10 @@ class Chunk(NamedTuple):
     flight: Callable
 
     def __call__(self, cell, kappas, idx, seed, quantiles, bounds):
+        """(metrics, sampled), or (metrics, sampled, series) for a recording Sim."""
         lanes, carry, sampled = self.prelude(cell, kappas, idx, seed, quantiles, bounds)
-        return self.flight(cell, lanes, carry, kappas), sampled
+        flown = self.flight(cell, lanes, carry, kappas)
+        return (flown[0], sampled, flown[1]) if isinstance(flown, tuple) else (flown, sampled)
 
     def lower(self, *args) -> _Lowered:
         """Ahead-of-time lowering of both programs for these arguments (``.compile()``)."""
@@ -177,27 +179,17 @@ def run_draws(sim: Sim, cell: CellInputs, seed: int, draws, kappa=D.KAPPA, chunk
     return {"draw": draws, **metrics, **sampled}
 
 
-def warm(sim: Sim, cell: CellInputs, chunk: int, devices=None, vector: bool = False, part: str = "both") -> None:
+def warm(sim: Sim, cell: CellInputs, chunk: int, devices=None, vector: bool = False) -> None:
     """Compile (or load from the persistent cache) the programs that ``run_draws(sim, cell, ...,
-    chunk=chunk, devices=devices)`` flies, through jit's own cache, without flying: the prelude by
-    one call on placeholder draws; the flight by one call on zeros of the prelude's output shapes
-    (``jax.eval_shape``) whose ``Span`` says 0 steps, so no block runs. ``part`` 'prelude' |
-    'flight' | 'both': the two are independent, so two threads can compile them at once (the
-    sweep runner's compile-ahead). ``vector``: the calls' kappa is [kappa_t, kappa_r]."""
+    chunk=chunk, devices=devices)`` flies, through jit's own cache, without flying: one call on
+    placeholder draws whose ``Span`` says 0 steps, so that the prelude runs and the flight runs
+    no block. The sweep runner calls it ahead, on spare threads, while other parts fly.
+    ``vector``: the calls' kappa is [kappa_t, kappa_r]."""
     devices = local_devices() if devices is None else tuple(devices)
     size = -(-chunk // len(devices)) * len(devices)
     f = cell.nominal.m.dtype
-    cell = cell._replace(span=span(sim._replace(n_steps=0), f))
     C, K = len(DECIDABLE), len(perturbations.NAMES)
     kap = jnp.ones((size, 2) if vector else size, f)
-    args = (cell, kap, jnp.zeros(size, jnp.uint32), jnp.uint32(0), jnp.full((size, K), jnp.nan, f),
-            jnp.full((size, C), jnp.inf, f))
-    prelude, flight = _programs(structure(sim), devices)
-    if part in ("prelude", "both"):
-        jax.block_until_ready(prelude(*args))
-    if part in ("flight", "both"):
-        mesh = Mesh(np.array(devices), ("d",))  # as the prelude's outputs lie: rows split, empty arrays whole
-        lanes, carry, _ = jax.tree.map(
-            lambda s: jnp.zeros(s.shape, s.dtype, device=NamedSharding(mesh, P("d") if s.size else P())),
-            jax.eval_shape(prelude, *args))
-        jax.block_until_ready(flight(cell, lanes, carry, kap))
+    jax.block_until_ready(_chunk_fn(sim, devices)(cell._replace(span=span(sim._replace(n_steps=0), f)), kap,
+                                                  jnp.zeros(size, jnp.uint32), jnp.uint32(0),
+                                                  jnp.full((size, K), jnp.nan, f), jnp.full((size, C), jnp.inf, f)))

@@ -202,13 +202,14 @@ def rel_diff(a: dict, b: dict, keys=COMPARED) -> float:
 
 def _lanes(cell: dict, draw: int, start: int, stop: int, batch: int, n_dev: int):
     """The draws one device flew in the part, and the lane of ``draw`` among them: the
-    padding of ``executors.run_part`` and the device split of ``runner.run_draws``."""
+    padding of ``executors.run_part``, the device split of ``runner.run_draws`` and its padding to
+    the whole part (a deterministic cell flies its one draw in the part's shape)."""
     from . import perturbations
 
     padded = np.concatenate([np.arange(start, stop), np.repeat(stop - 1, max(batch - (stop - start), 0))])
     same = perturbations.is_deterministic(cell.get("perturbations") or [])
     todo = padded[:1] if same else padded
-    size = -(-len(todo) // n_dev) * n_dev
+    size = -(-len(padded) // n_dev) * n_dev
     lanes = np.concatenate([todo, np.repeat(todo[-1:], size - len(todo))])
     b = size // n_dev
     d, lane = divmod(0 if same else draw - start, b)

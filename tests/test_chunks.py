@@ -51,13 +51,14 @@ def test_free_bytes_from_the_allocator():
 
 
 def test_bytes_per_draw_from_the_cell_shapes(cell):
-    """A draw's state (Lane and Carry) holds its disturbance sequence: a longer flight needs more."""
+    """A draw's state (Lane and Carry) holds its disturbance sequence: a longer one (a longer flight's
+    capacity, ``Sim.n_dist_max``) needs more."""
     sim, inputs = cell
     state = chunks.state_bytes(sim, inputs)
     assert 1_000 < state < 100_000
     assert chunks.bytes_per_draw(sim, inputs) == pytest.approx(chunks.BUFFER_FACTOR * state, abs=1)
-    longer = sim._replace(n_steps=4 * sim.n_steps)
-    assert chunks.state_bytes(longer, inputs) >= state + 3 * sim.n_dist * 3 * 4  # a_seq: (n_dist, 3) float32
+    longer = sim._replace(n_dist_max=4 * sim.n_dist_max)
+    assert chunks.state_bytes(longer, inputs) >= state + 3 * sim.n_dist_max * 3 * 4  # a_seq: (n, 3) float32
 
 
 def test_draws_per_call_per_backend(cell):

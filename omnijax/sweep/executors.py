@@ -137,24 +137,23 @@ class CompileAhead:
             except Exception:  # noqa: BLE001  (an invalid cell: its part reports it)
                 continue
             self.keys[p.name] = key
-            if key not in self.futures:  # a structure's prelude and flight compile apart, side by side
-                self.futures[key] = [self.pool.submit(_warm, p.cell, p.batch, devices, part)
-                                     for part in ("prelude", "flight")]
+            if key not in self.futures:
+                self.futures[key] = self.pool.submit(_warm, p.cell, p.batch, devices)
 
     def wait(self, part: Part) -> None:
-        for fut in self.futures.get(self.keys.get(part.name), ()):
+        fut = self.futures.get(self.keys.get(part.name))
+        if fut is not None:
             fut.result()
 
     def close(self) -> None:
-        for futs in self.futures.values():
-            for fut in futs:
-                fut.cancel()
+        for fut in self.futures.values():
+            fut.cancel()
         self.pool.shutdown(wait=True)
 
 
-def _warm(cell: dict, batch: int, devices, part: str) -> None:
+def _warm(cell: dict, batch: int, devices) -> None:
     try:
-        core.warm(cell, batch, devices, part)
+        core.warm(cell, batch, devices)
     except Exception:  # noqa: BLE001  (the part raises it, with its context)
         pass
 
