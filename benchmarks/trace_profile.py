@@ -4,7 +4,7 @@ profiler's trace, attributed to the omnijax functions that traced it.
     python3 benchmarks/trace_profile.py [--uncertainties all] [--batch 4096] [--duration 0.3]
                                         [--by function|stage|fusion|compile] [--top 30]
 
-The program is the flight of ``core.py``'s timed chunk (``runner._programs``: its time loop), compiled,
+The program is ``core.py``'s timed one (``runner._chunk_fn`` on every local device), compiled,
 run once to warm up, then once under ``jax.profiler.trace``. XLA:CPU's thunk executor records
 every operation it runs (a fusion, a conditional, a loop) as a trace event per device thread;
 an event's self time is its duration less that of the events nested in it. Each fusion's self
@@ -104,17 +104,12 @@ def attribute(events: list, text: str, by: str = "function") -> dict:
 
 
 def _lowered(unc: str, batch: int, duration: float):
-    """(core.py's flight program, the time loop of its chunk (``runner._programs``), lowered for
-    ``batch`` draws, its arguments: the prelude's outputs, from one call of the prelude)."""
-    from omnijax import rollout, runner
+    """(core.py's chunk program lowered for ``batch`` draws, its arguments)."""
+    from omnijax import runner
     sim, cell = core.make(batch, unc, duration)
-    cell = runner.with_span(sim, cell)
-    prelude, flight = runner._programs(rollout.structure(sim),
-                                       runner.local_devices(1 if batch < len(jax.local_devices()) else None))
+    fn = runner._chunk_fn(sim, runner.local_devices(1 if batch < len(jax.local_devices()) else None))
     args = core.chunk_args(cell, batch)
-    lanes, carry, _ = prelude(*args)
-    fargs = (cell, lanes, carry, args[1])
-    return flight.lower(*fargs), fargs
+    return fn.lower(*args), args
 
 
 def _profiled(fn) -> tuple:

@@ -3,7 +3,7 @@ every later process that flies the same structure (``rollout.structure``), inste
 
 Where: ``$OMNIJAX_CACHE_DIR``, else ``$XDG_CACHE_HOME/omnijax``, else ``~/.cache/omnijax`` (the XDG
 convention), created readable by its user only (mode 0700). How big: one entry per compiled program
-(a rollout's prelude and flight: a few MB each), at most ``MAX_BYTES`` in all, the least recently
+(a rollout: a few hundred KB to a few MB), at most ``MAX_BYTES`` in all, the least recently
 used removed first (``jax_compilation_cache_max_size``). Off: ``OMNIJAX_CACHE=0`` in the environment,
 or ``omnijax.cache.disable()`` before the first flight. A cache folder the user has already given
 jax (``jax_compilation_cache_dir``) is left as it is. Clearing it: delete the folder.

@@ -22,13 +22,6 @@ SIZE = 6  # compiled functions kept per cache: ~8.4k memory maps of rollouts, an
 # and ~13 % with every kind on (docs/performance.md, "Scalar library calls and YNNPACK"). An empty list turns them off.
 CPU_OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": ""}
 
-# The prelude (``rollout.prepare_batch``: the draws' sampling, initial command and constants) runs once
-# per draw, a tenth of a second for 1024 draws, but XLA:CPU spent about 60 % of a chunk's compile
-# time optimising it (17 of 29 s). At LLVM's level 1 it compiles in about 2/3 of the time and
-# gives the same values bit for bit; level 0 compiles faster still but changes the last bits
-# (it forms no fused multiply-adds), so it is not used.
-PRELUDE_OPTIONS = {"xla_backend_optimization_level": 1}
-
 _caches: list[OrderedDict] = []
 
 
@@ -52,13 +45,10 @@ def cached(build: Callable) -> Callable:
     return get
 
 
-def options(platform: str, prelude: bool = False) -> dict:
-    """XLA compiler options of a rollout compiled for ``platform`` ('cpu', 'gpu', ...), or of its
-    prelude: none where this jax or its XLA does not know them (checked once, on a one-op program)."""
-    if platform != "cpu":
-        return {}
-    opts = {**CPU_OPTIONS, **(PRELUDE_OPTIONS if prelude else {})}
-    return opts if _known(tuple(opts.items())) else {}
+def options(platform: str) -> dict:
+    """XLA compiler options of a rollout compiled for ``platform`` ('cpu', 'gpu', ...): none
+    where this jax or its XLA does not know them (checked once, on a one-op program)."""
+    return dict(CPU_OPTIONS) if platform == "cpu" and _known(tuple(CPU_OPTIONS.items())) else {}
 
 
 @functools.cache
@@ -73,14 +63,14 @@ def _known(items: tuple) -> bool:
     return True
 
 
-def jit(fn: Callable, platform: str, prelude: bool = False) -> Callable:
-    """``jax.jit(fn)`` with ``options(platform, prelude)`` (only where there are any), traced with
+def jit(fn: Callable, platform: str) -> Callable:
+    """``jax.jit(fn)`` with ``options(platform)`` (only where there are any), traced with
     ``platform``'s choices (``backend.traced_for``)."""
     import jax
 
     from . import backend
 
-    fn, opts = backend.traced_for(platform, fn), options(platform, prelude)
+    fn, opts = backend.traced_for(platform, fn), options(platform)
     return jax.jit(fn, compiler_options=opts) if opts else jax.jit(fn)
 
 

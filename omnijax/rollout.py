@@ -484,17 +484,19 @@ def compaction_windows(batch: int) -> tuple:
 
 
 def prepare_batch(sim: Sim, cell: CellInputs, kappas, keys, quantiles=None, bounds=None):
-    """``vmap(prepare)`` over a batch: (lanes, carries, sampled). The runner compiles it as a program
-    of its own, for compile time rather than speed (``compiled.PRELUDE_OPTIONS``): it runs once per draw."""
+    """``vmap(prepare)`` over a batch: (lanes, carries, sampled)."""
     with fusion.barrier(cell.barrier):
         return jax.vmap(lambda k, key, q, b: prepare(sim, cell, k, key, q, b))(kappas, keys, quantiles, bounds)
 
 
 def rollout_batch(sim: Sim, cell: CellInputs, kappas, keys, quantiles=None, bounds=None):
-    """``vmap(rollout)`` over a batch (leading axis): ``fly_batch`` of ``prepare_batch``, with the
-    same rows as one draw at a time. Returns (metrics, sampled)."""
+    """``vmap(rollout)`` over a batch (leading axis): ``fly_batch`` of ``prepare_batch``, in one
+    program (values that every draw shares, such as the controller's nominal model, stay unbatched),
+    with the same rows as one draw at a time. Returns (metrics, sampled), and for a recording Sim
+    (metrics, sampled, series)."""
     lanes, carry, sampled = prepare_batch(sim, cell, kappas, keys, quantiles, bounds)
-    return fly_batch(sim, cell, lanes, carry, kappas), sampled
+    flown = fly_batch(sim, cell, lanes, carry, kappas)
+    return (flown[0], sampled, flown[1]) if sim.record else (flown, sampled)
 
 
 def fly_batch(sim: Sim, cell: CellInputs, lanes: Lane, carry: Carry, kappas):

@@ -10,7 +10,6 @@ chattering metrics amplify a last-bit difference (docs/montecarlo.md, "The Monte
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -19,82 +18,30 @@ from jax.sharding import Mesh, PartitionSpec as P
 
 from . import cache, chunks, compiled, defaults as D, perturbations
 from .metrics import DECIDABLE
-from .rollout import CellInputs, Sim, fly_batch, prepare_batch, span, structure
+from .rollout import CellInputs, Sim, rollout_batch, span, structure
 
 
 @compiled.cached
-def _programs(sim: Sim, devices: tuple) -> tuple:
-    """(prelude, flight): jit(shard_map(...)) of ``rollout.prepare_batch`` and ``rollout.fly_batch``
-    for one static Sim (``rollout.structure``) over ``devices``. The prelude runs once per draw
-    and is compiled for compile time (``compiled.PRELUDE_OPTIONS``); the flight for speed."""
+def _program(sim: Sim, devices: tuple) -> Callable:
+    """jit(shard_map(vmap(rollout))) for one static Sim (``rollout.structure``) over ``devices``:
+    (cell, kappas (n,) or (n, 2), draw indices (n,), seed, quantiles (n, K), bounds (n, len(DECIDABLE)))."""
     cache.ensure()
-    mesh = Mesh(np.array(devices), ("d",))
 
-    def prelude(cell, kappas, idx, seed, quantiles, bounds):
+    def per_device(cell, kappas, idx, seed, quantiles, bounds):
         keys = jax.vmap(lambda i: perturbations.draw_key(seed, i))(idx)
-        return prepare_batch(sim, cell, kappas, keys, quantiles, bounds)
+        return rollout_batch(sim, cell, kappas, keys, quantiles, bounds)
 
-    def flight(cell, lanes, carry, kappas):
-        return fly_batch(sim, cell, lanes, carry, kappas)
-
-    d = P("d")
-    platform = devices[0].platform
-    return (compiled.jit(jax.shard_map(prelude, mesh=mesh, in_specs=(P(), d, d, P(), d, d), out_specs=d,
-                                       check_vma=False), platform, prelude=True),
-            compiled.jit(jax.shard_map(flight, mesh=mesh, in_specs=(P(), d, d, d), out_specs=d, check_vma=False),
-                         platform))
+    mesh = Mesh(np.array(devices), ("d",))
+    fn = jax.shard_map(per_device, mesh=mesh, in_specs=(P(), P("d"), P("d"), P(), P("d"), P("d")), out_specs=P("d"),
+                       check_vma=False)
+    return compiled.jit(fn, devices[0].platform)
 
 
-class Chunk(NamedTuple):
-    """One chunk of draws of one static Sim: its prelude, then its flight (``_programs``), jitted or
-    compiled ahead of time. Called as (cell, kappas (n,) or (n, 2), draw indices (n,), seed,
-    quantiles (n, K), bounds (n, len(DECIDABLE))) -> (metrics, sampled)."""
-
-    prelude: Callable
-    flight: Callable
-
-    def __call__(self, cell, kappas, idx, seed, quantiles, bounds):
-        """(metrics, sampled), or (metrics, sampled, series) for a recording Sim."""
-        lanes, carry, sampled = self.prelude(cell, kappas, idx, seed, quantiles, bounds)
-        flown = self.flight(cell, lanes, carry, kappas)
-        return (flown[0], sampled, flown[1]) if isinstance(flown, tuple) else (flown, sampled)
-
-    def lower(self, *args) -> _Lowered:
-        """Ahead-of-time lowering of both programs for these arguments (``.compile()``)."""
-        return _Lowered(self, args)
-
-
-class _Lowered(NamedTuple):
-    chunk: Chunk
-    args: tuple
-
-    def compile(self) -> Chunk:
-        """Both programs compiled (the prelude is run once on the arguments, to give the flight its
-        inputs: a tenth of a second for a chunk of 1024 draws)."""
-        cell, kappas = self.args[:2]
-        pre = self.chunk.prelude.lower(*self.args).compile()
-        lanes, carry, _ = pre(*self.args)
-        return _Compiled(pre, self.chunk.flight.lower(cell, lanes, carry, kappas).compile())
-
-
-class _Compiled(Chunk):
-    """A Chunk of two compiled programs; ``memory_analysis`` and ``cost_analysis`` are the flight's."""
-
-    def memory_analysis(self):
-        return self.flight.memory_analysis()
-
-    def cost_analysis(self):
-        return self.flight.cost_analysis()
-
-    def as_text(self) -> str:
-        return self.prelude.as_text() + "\n" + self.flight.as_text()
-
-
-def _chunk_fn(sim: Sim, devices: tuple) -> Chunk:
-    """The chunk function of ``sim`` over ``devices``: the programs of its structure
-    (``rollout.structure``), so that Sims that differ only in their numbers share them. The
-    cell passed must carry the Sim's numbers (``with_span``)."""
-    return Chunk(*_programs(structure(sim), tuple(devices)))
+def _chunk_fn(sim: Sim, devices: tuple) -> Callable:
+    """The chunk function of ``sim`` over ``devices``: the program of its structure
+    (``rollout.structure``), so that Sims that differ only in their numbers share it. The cell
+    passed must carry the Sim's numbers (``with_span``)."""
+    return _program(structure(sim), tuple(devices))
 
 
 def with_span(sim: Sim, cell: CellInputs) -> CellInputs:
@@ -102,7 +49,7 @@ def with_span(sim: Sim, cell: CellInputs) -> CellInputs:
     return cell._replace(span=span(sim, cell.nominal.m.dtype))
 
 
-_chunk_fn.cache_clear = _programs.cache_clear
+_chunk_fn.cache_clear = _program.cache_clear
 
 
 def batch_size(devices=None, sim: Sim | None = None, cell: CellInputs | None = None) -> int:
@@ -180,10 +127,10 @@ def run_draws(sim: Sim, cell: CellInputs, seed: int, draws, kappa=D.KAPPA, chunk
 
 
 def warm(sim: Sim, cell: CellInputs, chunk: int, devices=None, vector: bool = False) -> None:
-    """Compile (or load from the persistent cache) the programs that ``run_draws(sim, cell, ...,
+    """Compile (or load from the persistent cache) the program that ``run_draws(sim, cell, ...,
     chunk=chunk, devices=devices)`` flies, through jit's own cache, without flying: one call on
-    placeholder draws whose ``Span`` says 0 steps, so that the prelude runs and the flight runs
-    no block. The sweep runner calls it ahead, on spare threads, while other parts fly.
+    placeholder draws whose ``Span`` says 0 steps, so that the draws are prepared and no block
+    runs. The sweep runner calls it ahead, on spare threads, while other parts fly.
     ``vector``: the calls' kappa is [kappa_t, kappa_r]."""
     devices = local_devices() if devices is None else tuple(devices)
     size = -(-chunk // len(devices)) * len(devices)

@@ -35,8 +35,7 @@ def pytest_unconfigure(config):
 @pytest.fixture
 def max_traces(monkeypatch):
     """``max_traces(n)``: from here on the test fails if the runner traces its rollout more than n
-    times (chex.assert_max_traces around ``runner.prepare_batch`` and ``runner.fly_batch``, the
-    prelude's and the flight's programs; compiled chunk functions dropped first)."""
+    times (chex.assert_max_traces around ``runner.rollout_batch``; compiled chunk functions dropped first)."""
     import chex
 
     from omnijax import compiled, runner
@@ -44,8 +43,7 @@ def max_traces(monkeypatch):
     def limit(n):
         compiled.clear()
         chex.clear_trace_counter()
-        for name in ("prepare_batch", "fly_batch"):
-            monkeypatch.setattr(runner, name, chex.assert_max_traces(getattr(runner, name), n=n))
+        monkeypatch.setattr(runner, "rollout_batch", chex.assert_max_traces(runner.rollout_batch, n=n))
 
     yield limit
     compiled.clear()  # no executable built around the counting wrapper outlives the test
