@@ -520,7 +520,9 @@ def sample(ps: PerturbationSet, nominal: Params, limits, key, nu: int, dt: float
     plant = draw.plant
 
     def mean(seq):  # over the values the flight reads (the others are zero), times 1/n as XLA divides by a constant
-        return seq.mean() if n_used is None else jnp.sum(seq) * (1.0 / n_used)
+        if n_used is None:
+            return seq.mean()
+        return jnp.sum(seq) * (jnp.ones((), seq.dtype) / jnp.asarray(n_used, seq.dtype))
 
     def servo(arr):  # the first servo's setting (all servos share it); without servos NaN (0 steps of delay)
         return arr[nr] if ns else jnp.zeros((), arr.dtype) if arr.dtype == jnp.int32 else jnp.asarray(jnp.nan, f)
