@@ -4,6 +4,8 @@ from pathlib import Path
 
 import pandas as pd
 
+from omnijax.sweep.executors import LocalExecutor
+
 ROOT = Path(__file__).resolve().parents[1]
 TINY = """\
 name: tiny
@@ -25,3 +27,16 @@ def write(tmp_path, text=TINY, name="tiny.yaml") -> str:
 def rows(folder) -> pd.DataFrame:
     """All rows of a results folder, in a stable order."""
     return pd.read_parquet(Path(folder) / "parts").sort_values(["cell_id", "draw"]).reset_index(drop=True)
+
+
+class Counting(LocalExecutor):
+    """The local executor, recording the names of the parts it ran."""
+
+    def __init__(self):
+        super().__init__()
+        self.names = []
+
+    def map(self, parts):
+        for p, df in super().map(parts):
+            self.names.append(p.name)
+            yield p, df

@@ -10,25 +10,13 @@ import shutil
 import pandas as pd
 import pyarrow.parquet as pq
 import pytest
-from sweep_files import rows, write
+from sweep_files import Counting, rows, write
 
 from omnijax import cli, sweep
 from omnijax.sweep import io
-from omnijax.sweep.executors import LocalExecutor
 from omnijax.sweep.schema import SweepError
 
 ALL = [f"c000{c}-0000{k}.parquet" for c in range(2) for k in range(3)]
-
-
-class Counting(LocalExecutor):
-    def __init__(self):
-        super().__init__()
-        self.names = []
-
-    def map(self, parts):
-        for p, df in super().map(parts):
-            self.names.append(p.name)
-            yield p, df
 
 
 @pytest.fixture(scope="module")

@@ -12,28 +12,16 @@ from pathlib import Path
 import pandas as pd
 import pyarrow.parquet as pq
 import pytest
-from sweep_files import ROOT, TINY, rows, write
+from sweep_files import ROOT, TINY, Counting, rows, write
 
 from omnijax import sweep
 from omnijax.sweep import io
-from omnijax.sweep.executors import LocalExecutor
 from omnijax.sweep.schema import SweepError
 
 
 def load(tmp_path, text=TINY, name="tiny.yaml"):
     path = write(tmp_path, text, name)
     return sweep.load(path), path
-
-
-class Counting(LocalExecutor):
-    def __init__(self):
-        super().__init__()
-        self.names = []
-
-    def map(self, parts):
-        for p, df in super().map(parts):
-            self.names.append(p.name)
-            yield p, df
 
 
 @pytest.fixture(scope="module")
