@@ -21,7 +21,7 @@ three times as long as a 117-operation one reading a few.
 
 ``--by compile`` profiles the compilation of the same program instead (``compile_phases``): the
 trace events XLA records for its passes and code generation, by total time (an event with those
-nested in it) and by self time. Session 22 found there where the ~14 s go: LLVM's code
+nested in it) and by self time. On 2026-12-22 it showed where the ~14 s go: LLVM's code
 generation about half, the fusion emitters a third, SPMD partitioning about 2 s.
 """
 from __future__ import annotations
