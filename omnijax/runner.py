@@ -137,6 +137,6 @@ def warm(sim: Sim, cell: CellInputs, chunk: int, devices=None, vector: bool = Fa
     f = cell.nominal.m.dtype
     C, K = len(DECIDABLE), len(perturbations.NAMES)
     kap = jnp.ones((size, 2) if vector else size, f)
-    jax.block_until_ready(_chunk_fn(sim, devices)(cell._replace(span=span(sim._replace(n_steps=0), f)), kap,
+    jax.block_until_ready(_chunk_fn(sim, devices)(with_span(sim._replace(n_steps=0), cell), kap,
                                                   jnp.zeros(size, jnp.uint32), jnp.uint32(0),
                                                   jnp.full((size, K), jnp.nan, f), jnp.full((size, C), jnp.inf, f)))
