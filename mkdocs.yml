@@ -39,6 +39,7 @@ nav:
       - Sweep files: sweeps/README.md
       - The paper's readings: docs/paper.md
       - The UIF and its certificates: docs/uif.md
+      - Margin and searches: docs/searches.md
       - Sensitivity: docs/sensitivity.md
       - The Monte Carlo showcase: docs/montecarlo.md
       - Allocation, feasibility, full attitude: docs/airframes.md

@@ -204,18 +204,14 @@ def step_body(sim, cell, batch: int):
     keys = jax.vmap(lambda i: perturbations.draw_key(jnp.uint32(0), i))(jnp.arange(batch, dtype=jnp.uint32))
     fn = jax.vmap(lambda k, key: R.rollout(sim, cell, k, key))
     cj = jax.make_jaxpr(fn)(jnp.ones(batch, cell.nominal.m.dtype), keys)
-    # The time loop is a while loop over blocks (their count traced) of a scan over control steps.
-    block = sim.block_steps
-
-    def scans(jaxpr, length):
-        return [e for e in jaxpr.eqns if e.primitive.name == "scan" and e.params["length"] == length]
-
+    # The time loop is a while loop over blocks (their count traced) of a loop over a block's control steps,
+    # which ends at the flight's last step (``rollout.run_block``: a while loop, its bound traced).
     loops = [o.params["body_jaxpr"].jaxpr for o in cj.jaxpr.eqns if o.primitive.name == "while"]
-    inner = [i for body in loops for i in scans(body, block)]
+    inner = [e for body in loops for e in body.eqns if e.primitive.name == "while"]
     if len(inner) != 1:
-        raise RuntimeError(f"expected one top-level while loop over blocks holding a scan of {block} control steps, "
-                           f"found {len(inner)}")
-    return inner[0].params["jaxpr"], fn, (jnp.ones(batch, cell.nominal.m.dtype), keys)
+        raise RuntimeError(f"expected one top-level while loop over blocks holding a loop over a block's control "
+                           f"steps, found {len(inner)}")
+    return inner[0].params["body_jaxpr"], fn, (jnp.ones(batch, cell.nominal.m.dtype), keys)
 
 
 def compiled_step(unc: str = "none", batch: int = 64):
@@ -248,7 +244,7 @@ def cost_per_step(unc: str = "none", batch: int = 64, hlo_path: str | None = Non
                 prelude_flops_per_draw=total["flops"] - step["flops"],
                 prelude_transcendentals_per_draw=total["transcendentals"] - step["transcendentals"],
                 step_fusions=n_fusions,
-                method="cost_analysis() of the jitted body of the outer lax.scan (one control step, "
+                method="cost_analysis() of the jitted body of the loop over a block's control steps (one step, "
                        "n_sub = 1) taken from the jaxpr of vmap(rollout), divided by the batch")
 
 

@@ -6,8 +6,10 @@ kappa_o (1 unless set). The "original behaviour" is the nominal plant flown at k
 ``baseline``). A perturbed draw passes at kappa when it is stable, settles no later than the
 baseline plus a tolerance, and its RMS and peak errors exceed the baseline's by no more than
 stated floors (``PassCriterion``). kappa*_n is the smallest kappa >= kappa_o that passes,
-found per draw by a bracket scan and geometric bisection, all draws advancing together (one
-vmapped rollout per step). UIF = kappa*_n / kappa_o >= 1; the nominal cell is 1 by definition.
+found per draw by a bracket scan and then bisection steps (several probes per round where a call
+has lanes to spare), or a safeguarded root finder where a signed margin is given (``search``),
+all draws advancing together (one vmapped rollout per round). UIF = kappa*_n / kappa_o >= 1; the
+nominal cell is 1 by definition.
 """
 from __future__ import annotations
 
@@ -27,6 +29,7 @@ ABSOLUTE = dict(max_chatter_omega="chatter_omega", max_chatter_beta="chatter_bet
                 max_sat_omega_frac="sat_omega_frac", max_sat_angle_frac="sat_angle_frac")
 BASELINE_COLUMNS = tuple(RELATIVE.values())
 READINGS = ("scalar", "vector")
+MAX_PROBES = 16  # probes per draw and round at most (a nearly empty call: 16 points shrink a bracket 16-fold)
 K_BASE = np.array([1.0, 1.0, 1.0, 2.0, 2.0, 2.0])  # the SMC's default k (control.smc), for tests without a cell
 _RENAMED = dict(rms_pos="rms_pos_tol", rms_att_deg="rms_att_tol_deg", settle_by="settle_tol",
                 max_pos="max_pos_tol", max_att_deg="max_att_tol_deg")
@@ -87,6 +90,28 @@ class PassCriterion:
             if lim is not None:
                 ok &= np.asarray(res[col], float) <= lim
         return ok
+
+    def margin(self, res: dict, base: dict) -> np.ndarray:
+        """The signed margin (n,): the smallest, over the checked columns, of (bound - value) / scale,
+        bound = baseline + tolerance (or the absolute bound), scale = the tolerance (the bound; 1 in
+        the column's unit where it is 0): the fraction of its tolerance a draw has left (1: the
+        baseline's own value, 0: at the tolerance). -inf for a draw not ok or a NaN metric, +inf if
+        nothing is checked. ``margin >= 0`` exactly where ``passes``: the sign is the comparison's."""
+        out = np.where(np.asarray(res["status"]) == 0, np.inf, -np.inf)
+        checks = [(col, np.asarray(base[col], float) + getattr(self, f), getattr(self, f))
+                  for f, col in RELATIVE.items() if getattr(self, f) is not None]
+        checks += [(col, np.float64(getattr(self, f)), getattr(self, f))
+                    for f, col in ABSOLUTE.items() if getattr(self, f) is not None]
+        for col, bound, scale in checks:
+            v = np.asarray(res[col], float)
+            with np.errstate(invalid="ignore", over="ignore"):
+                d = np.abs((bound - v) / (scale if scale > 0 else 1.0))
+                ok = v <= bound
+            # the comparison decides the sign; its size is the distance (0 for inf <= inf,
+            # at least the smallest normal number where an underflow would hide a failure)
+            out = np.fmin(out, np.where(ok, np.nan_to_num(d, nan=0.0),
+                                        np.where(np.isnan(d), -np.inf, -np.maximum(d, np.finfo(float).tiny))))
+        return out
 
     def bounds(self, base: dict) -> np.ndarray:
         """(len(metrics.DECIDABLE),) upper bounds that a passing draw stays within: a draw whose
@@ -181,30 +206,78 @@ def _expand(res: dict | None, sel, n: int, like: dict | None = None) -> dict:
 
 
 class _Search:
-    """One bracket-and-bisect search over the draws ``idx`` (indices into the cell's draws)."""
+    """One bracket-and-root search over the draws ``idx`` (indices into the cell's draws): the
+    bracket [lo fails, hi passes] in log kappa, the margins at its ends (NaN: unknown), and the
+    width ``width`` (log of the resolution) below which a draw's search is done."""
 
-    def __init__(self, idx, crit, lift, scans, grid, keep):
-        self.idx, self.crit, self.lift = idx, crit, lift
-        passed = np.stack([p for p, _ in scans])  # (points, m)
+    def __init__(self, idx, crit, lift, scans, grid, keep, width):
+        self.idx, self.crit, self.lift, self.width = idx, crit, lift, width
+        passed = np.stack([p for p, _, _ in scans])  # (points, m)
+        margin = np.stack([mg for _, mg, _ in scans])
         m = len(idx)
         self.any_pass = passed.any(axis=0)
         first = np.where(self.any_pass, passed.argmax(axis=0), len(grid) - 1)
+        below = np.maximum(first - 1, 0)
         self.at_lo = passed[0]
-        self.lo = np.log(grid[np.maximum(first - 1, 0)])
-        self.hi = np.log(grid[first])
-        self.best = None if not keep or scans[0][1] is None else {
-            k: np.stack([r[k] for _, r in scans])[first, np.arange(m)] for k in scans[0][1]}
-        self.active = self.any_pass & ~self.at_lo
+        self.lo, self.hi = np.log(grid[below]), np.log(grid[first])
+        self.m_lo, self.m_hi = margin[below, np.arange(m)], margin[first, np.arange(m)]
+        self.best = None if not keep or scans[0][2] is None else {
+            k: np.stack([r[k] for _, _, r in scans])[first, np.arange(m)] for k in scans[0][2]}
+        self.rounds = np.zeros(m, int)
+        w0 = math.log(grid[1] / grid[0])
+        self.k1 = 0.2 / w0
+        self.n_max = math.ceil(math.log2(w0 / width) - 1e-9) + 1  # ITP's budget: bisection's steps, plus n0 = 1
         self.k0 = grid[0]
 
-    def update(self, sel, passed, res):
-        """Bisection step for the active draws ``sel`` (indices into this search) that ``passed``."""
-        mid = 0.5 * (self.lo[sel] + self.hi[sel])
-        self.hi[sel] = np.where(passed, mid, self.hi[sel])
-        self.lo[sel] = np.where(passed, self.lo[sel], mid)
+    @property
+    def active(self):
+        return self.any_pass & ~self.at_lo & (self.hi - self.lo > self.width * (1 + 1e-9))
+
+    def probes(self, sel, q: int) -> np.ndarray:
+        """(len(sel), q) log-kappa probes of one round for the draws ``sel``: the ITP point (Oliveira
+        and Takahashi 2020, k1 = 0.2 / initial width, k2 = 2, n0 = 1) of the margin in log kappa,
+        and q - 1 points evenly inside the bracket. ITP is regula falsi, truncated towards the
+        midpoint and projected within r of it, so no round leaves more than half the bracket plus
+        r, and it needs at most one round more than bisection; then kept 0.9 ``width`` inside the
+        bracket (Dekker's least step: a root that close to an end closes it next round); where an
+        end's margin is unknown or infinite (a failed flight) it is the midpoint, a bisection step."""
+        lo, hi, m_lo, m_hi = (a[sel][:, None] for a in (self.lo, self.hi, self.m_lo, self.m_hi))
+        j = self.rounds[sel][:, None]
+        half = 0.5 * (lo + hi)
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            falsi = (m_hi * lo - m_lo * hi) / (m_hi - m_lo)
+            ok = np.isfinite(falsi) & (m_lo < 0) & (m_hi >= 0)
+            falsi = np.where(ok, falsi, half)
+            sigma = np.sign(half - falsi)
+            delta = self.k1 * (hi - lo) ** 2
+            x_t = np.where(delta <= np.abs(half - falsi), falsi + sigma * delta, half)
+            r = np.maximum(0.5 * self.width * 2.0 ** (self.n_max - j) - 0.5 * (hi - lo), 0.0)
+            x = np.where(np.abs(x_t - half) <= r, x_t, half - sigma * r)
+        step = np.minimum(0.9 * self.width, 0.5 * (hi - lo))  # Dekker's least step: a root that close
+        x = np.clip(x, lo + step, hi - step)  # to an end closes the bracket next round
+        return np.concatenate([x, lo + (hi - lo) * np.arange(1, q) / q], axis=1)
+
+    def update(self, sel, probes, passed, margin, res):
+        """The bracket of draws ``sel`` after a round at ``probes`` (len(sel), q) with their pass
+        flags and margins: [the last failing point, the first passing point] of lo, the probes and
+        hi; ``res`` (q rows dicts, or None) gives the rows at the new hi."""
+        order = np.argsort(probes, axis=1)
+        probes, passed, margin = (np.take_along_axis(a, order, axis=1) for a in (probes, passed, margin))
+        first = np.where(passed.any(axis=1), passed.argmax(axis=1), probes.shape[1])  # q: none passed
+        rows = np.arange(len(sel))
+        below = first - 1
+        lo_new = np.where(below >= 0, probes[rows, np.maximum(below, 0)], self.lo[sel])
+        m_lo = np.where(below >= 0, margin[rows, np.maximum(below, 0)], self.m_lo[sel])
+        got = first < probes.shape[1]
+        self.hi[sel] = np.where(got, probes[rows, np.minimum(first, probes.shape[1] - 1)], self.hi[sel])
+        self.m_hi[sel] = np.where(got, margin[rows, np.minimum(first, probes.shape[1] - 1)], self.m_hi[sel])
+        self.lo[sel], self.m_lo[sel] = lo_new, m_lo
+        self.rounds[sel] += 1
         if self.best is not None and res is not None:
+            col = order[rows, np.minimum(first, probes.shape[1] - 1)]  # the probe that became hi
             for k, v in self.best.items():
-                v[sel] = np.where(passed.reshape((-1,) + (1,) * (v.ndim - 1)), res[k], v[sel])
+                at = np.stack([np.asarray(r[k]) for r in res], axis=1)[rows, col]
+                v[sel] = np.where(got.reshape((-1,) + (1,) * (v.ndim - 1)), at, v[sel])
 
     @property
     def kappa_star(self):
@@ -214,7 +287,7 @@ class _Search:
 def search(sim, cell, seed, draws, criterion: PassCriterion, base: dict | None = None, kappa_o=D.BISECT["kappa_o"],
            kappa_hi=D.BISECT["kappa_hi"], iterations=D.BISECT["iterations"], scan_points=D.BISECT["scan_points"],
            reading=D.BISECT["reading"], extra: dict | None = None, chunk=1024, devices=None,
-           passes=None, early_stop=True) -> dict:
+           passes=None, margins=None, early_stop=True) -> dict:
     """kappa*_n per draw (the smallest kappa >= kappa_o that passes) and the UIF, with metrics at kappa*.
 
     Bracket first: every draw is run on ``scan_points`` geometric points from kappa_o to kappa_hi
@@ -222,17 +295,22 @@ def search(sim, cell, seed, draws, criterion: PassCriterion, base: dict | None =
     is unreachable (NaN), never a made-up number; otherwise its bracket is [last failing point,
     first passing point]. The scan matters because the pass region is not monotone: with
     actuator lags a high gain destabilises the loop, so kappa_hi alone would call a reachable draw
-    unreachable. Then ``iterations`` geometric bisection steps keep [lo fails, hi passes]; kappa* =
-    hi, within a factor ``resolution`` of the threshold. Only draws with an open bracket are flown
-    in a step, every search of the call in one runner call (``run_packed``).
+    unreachable. Then the bracket [lo fails, hi passes] is narrowed to a factor ``resolution`` =
+    (first scan ratio)^(1 / 2^iterations), the width ``iterations`` bisection steps reach, by
+    ``_Search.probes``: ITP, a safeguarded root finder in log kappa, on the margins that ``margins``
+    gives (at most ``iterations`` + 1 rounds), bisection steps where there are none (flown probes:
+    ``evaluate``); more probes per draw where a call has lanes to spare (``runner.free_lanes``);
+    kappa* = hi, within a factor ``resolution`` of a pass/fail threshold. Only draws with an open
+    bracket are flown in a round, every search of the call in one runner call (``run_packed``).
 
     ``reading='vector'``: the paper's k is a vector; the translational and rotational scales are
     searched separately, each with the other at kappa_o, and together, and the draw keeps the
     passing direction of least max(k_n): UIF = max(k_n) / max(k_o), kappa_star = max(k_n) /
     max(k_base). ``extra = {name: (criterion, m)}`` repeats the (scalar) search with another
     criterion on the first m draws, reusing the scan: columns kappa_star_<name>, unreachable_<name>.
-    ``base`` is the baseline (``baseline``); ``passes(kappa, draws, criterion)`` may replace the
-    rollout (tests with a known threshold; kappa is (n,) or (n, 2)). ``early_stop``: a probe's draw
+    ``base`` is the baseline (``baseline``); ``margins(kappa, draws, criterion)`` (signed margins) or
+    ``passes(kappa, draws, criterion)`` (pass flags alone: every round a bisection step) may replace
+    the rollout (tests with a known threshold; kappa is (n,) or (n, 2)). ``early_stop``: a probe's draw
     stops once it has failed the criterion (``rollout``), and a draw is not flown at the scan points
     after its first passing one; False: every draw flies every probe whole (the same results)."""
     if not (0 < kappa_o < kappa_hi and math.isfinite(kappa_hi)):
@@ -242,26 +320,39 @@ def search(sim, cell, seed, draws, criterion: PassCriterion, base: dict | None =
             raise ValueError(f"bisect.{name} must be an integer >= {least}, got {v!r}")
     if reading not in READINGS:
         raise ValueError(f"bisect.reading: expected one of {list(READINGS)}, got {reading!r}")
-    if passes is None and base is None:
+    hooked = passes is not None or margins is not None  # no rollout: tests with a known threshold
+    if not hooked and base is None:
         raise ValueError("bisect.search needs the baseline (bisect.baseline) for the relative criterion")
     draws = np.asarray(draws)
     n = len(draws)
     grid = np.geomspace(kappa_o, kappa_hi, int(scan_points))
     resolution = (grid[1] / grid[0]) ** (1.0 / 2 ** int(iterations))
+    width = math.log(resolution)
+
+    free = runner.free_lanes(chunk, devices)
+
+    def per_draw(lanes: int) -> int:
+        """Probes per draw that fill the lanes a call of ``lanes`` draws flies anyway (``runner.free_lanes``)."""
+        return max(1, min(MAX_PROBES, free // lanes))
 
     def evaluate(jobs):
-        """jobs: [(idx, kappa, criterion, bounds)] -> [(passed, results or None)], one runner call
-        for all; ``bounds`` (len(idx), C) or (C,) let a draw stop once it has failed (None: inf)."""
+        """jobs: [(idx, kappa, criterion, bounds)] -> [(passed, margin (NaN: unknown), results or
+        None)], one runner call for all; ``bounds`` (len(idx), C) or (C,) let a draw stop once it has
+        failed (None: inf). A flown probe gives the root finder no margin (docs/searches.md: a failing
+        probe that stopped early sits just past the bound it crossed, and the settling term jumps by
+        the flight's length), so rollouts take bisection steps and early stopping changes no probe."""
+        if margins is not None:  # pass flags from the margins' signs
+            return [(mg >= 0, mg, None) for mg in (np.asarray(margins(k, draws[i], c), float) for i, k, c, _ in jobs)]
         if passes is not None:
-            return [(np.asarray(passes(k, draws[i], c), bool), None) for i, k, c, _ in jobs]
+            return [(np.asarray(passes(k, draws[i], c), bool), np.full(len(i), np.nan), None) for i, k, c, _ in jobs]
         results = run_packed(sim, cell, seed, [(draws[i], k, b) for i, k, _, b in jobs], chunk, devices)
-        return [(c.passes(r, base), r) for (_, _, c, _), r in zip(jobs, results)]
+        return [(c.passes(r, base), np.full(len(i), np.nan), r) for (i, _, c, _), r in zip(jobs, results)]
 
     # Early stopping (rollout): a probe's failed rows are only read for their pass flags, except
     # at the scan's last point, whose rows are kept for the draws that pass nowhere (unreachable):
     # that point flies the whole flight. The scan's flags are also read with the extra criteria
     # on their first m draws: those draws stop only when the loosest of them has failed.
-    stop = early_stop and passes is None
+    stop = early_stop and not hooked
     scan_bounds = np.tile(criterion.bounds(base), (n, 1)) if stop else None
     for crit, m in ((extra or {}).values() if stop else []):
         scan_bounds[:m] = np.maximum(scan_bounds[:m], crit.bounds(base))  # NaN (failed baseline): never stops
@@ -283,48 +374,59 @@ def search(sim, cell, seed, draws, criterion: PassCriterion, base: dict | None =
     # its rows there are left empty (status -1, which never passes).
     readers = {name: [(criterion, n)] + (list((extra or {}).values()) if name == "scalar" else []) for name in lifts}
     passed_once = {name: np.zeros((len(readers[name]), n), bool) for name in lifts}
-    for i, g in enumerate(grid):  # the bracket scan: every direction at this point in one call
-        b = scan_bounds if i < len(grid) - 1 else None
+    i = 0
+    while i < len(grid):  # the bracket scan: every direction at the next point(s) in one call
         need = {name: np.nonzero(~passed_once[name].all(axis=0))[0] if stop else everyone
                 for name in lifts}
         todo = [name for name in lifts if len(need[name])]
-        got = dict(zip(todo, evaluate([(need[name], lifts[name](np.full(len(need[name]), g)), criterion,
-                                        None if b is None else b[need[name]]) for name in todo]) if todo else []))
-        for name in lifts:
-            sel = need[name]
-            if len(sel) == n:
-                scans[name].append(got[name])
-                p, r = got[name]
-            else:  # some draws settled: their rows stay empty
-                p = np.zeros(n, bool)
-                r = None
-                if name in got:
-                    p[sel] = got[name][0]
-                    r = _expand(got[name][1], sel, n) if got[name][1] is not None else None
-                elif passes is None:
-                    r = _expand(None, sel, n, like=scans[name][0][1])
-                scans[name].append((p, r))
-            for j, (crit, m) in enumerate(readers[name]):
-                ok = p if j == 0 or r is None else crit.passes(r, base)
-                passed_once[name][j] |= ok | (np.arange(n) >= m)
-    searches = {name: _Search(everyone, criterion, lifts[name], scans[name], grid, keep=True) for name in lifts}
+        # as many points as fill the call's chunks (a deterministic cell's one draw: every point at once)
+        pts = range(i, min(len(grid), i + (1 if hooked else per_draw(max(1, sum(len(need[k]) for k in todo))))))
+        i = pts.stop
+        got_all = iter(evaluate([(need[name], lifts[name](np.full(len(need[name]), grid[k])), criterion,
+                                  None if not stop or k == len(grid) - 1 else scan_bounds[need[name]])
+                                 for k in pts for name in todo]) if todo else [])
+        for _ in pts:
+            got = {name: next(got_all) for name in todo}
+            for name in lifts:
+                sel = need[name]
+                if len(sel) == n:
+                    scans[name].append(got[name])
+                    p, _, r = got[name]
+                else:  # some draws settled: their rows stay empty
+                    p, mg = np.zeros(n, bool), np.full(n, np.nan)
+                    r = None
+                    if name in got:
+                        p[sel], mg[sel] = got[name][0], got[name][1]
+                        r = _expand(got[name][2], sel, n) if got[name][2] is not None else None
+                    elif not hooked:
+                        r = _expand(None, sel, n, like=scans[name][0][2])
+                    scans[name].append((p, mg, r))
+                for j, (crit, m) in enumerate(readers[name]):
+                    ok = p if j == 0 or r is None else crit.passes(r, base)
+                    passed_once[name][j] |= ok | (np.arange(n) >= m)
+    searches = {name: _Search(everyone, criterion, lifts[name], scans[name], grid, True, width) for name in lifts}
     for name, (crit, m) in (extra or {}).items():
         sub = np.arange(int(min(m, n)))
-        if passes is None:
-            sc = [(crit.passes({k: v[sub] for k, v in r.items()}, base), None) for _, r in scans["scalar"]]
+        if not hooked:
+            sc = [(crit.passes({k: v[sub] for k, v in r.items()}, base), np.full(len(sub), np.nan), None)
+                  for _, _, r in scans["scalar"]]
         else:
             sc = [evaluate([(sub, lifts["scalar"](np.full(len(sub), g)), crit, None)])[0] for g in grid]
-        searches[name] = _Search(sub, crit, lifts["scalar"], sc, grid, keep=False)
-    for _ in range(int(iterations)):
-        todo = [(name, np.nonzero(sr.active)[0]) for name, sr in searches.items() if sr.active.any()]
-        if not todo:
+        searches[name] = _Search(sub, crit, lifts["scalar"], sc, grid, False, width)
+    for _ in range(int(iterations) + 1):  # a round of every open bracket's probes in one call (ITP's bound)
+        sel = {name: np.nonzero(sr.active)[0] for name, sr in searches.items()}
+        sel = {name: v for name, v in sel.items() if len(v)}
+        if not sel:
             break
-        jobs = [(searches[name].idx[sel], searches[name].lift(np.exp(0.5 * (searches[name].lo[sel] +
-                                                                             searches[name].hi[sel]))),
-                 searches[name].crit, searches[name].crit.bounds(base) if stop else None)
-                for name, sel in todo]
-        for (name, sel), (p, res) in zip(todo, evaluate(jobs)):
-            searches[name].update(sel, p, res)
+        q = 1 if passes is not None else per_draw(sum(map(len, sel.values())))
+        pr = {name: searches[name].probes(v, q) for name, v in sel.items()}
+        jobs = [(searches[name].idx[v], searches[name].lift(np.exp(pr[name][:, j])), searches[name].crit,
+                 searches[name].crit.bounds(base) if stop else None) for name, v in sel.items() for j in range(q)]
+        got = iter(evaluate(jobs))
+        for name, v in sel.items():
+            out = [next(got) for _ in range(q)]
+            searches[name].update(v, pr[name], np.stack([o[0] for o in out], 1), np.stack([o[1] for o in out], 1),
+                                  None if out[0][2] is None else [o[2] for o in out])
     found = {name: (searches[name].kappa_star, ~searches[name].any_pass, searches[name].at_lo,
                     searches[name].best) for name in lifts}
 

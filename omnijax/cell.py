@@ -8,32 +8,48 @@ The front door asks this module, and nothing else of the core, for
   ``column_units()``;
 - plug-ins: the installed ones (``omnijax.plugins``) are imported before any name is given, and
   ``plugins(modules)`` imports those a sweep names;
-- defaults: the tables of ``omnijax.defaults`` (``SIM``, ``LIMITS``, ``CRITERIA``, ``PASS``,
-  ``BISECT``, ``SENSITIVITY``, ``AXES``, ...), re-exported;
+- defaults: those of ``omnijax.defaults`` that no section model holds (``PASS``, ``AXES``, ``SEED``,
+  ``DRAWS``, ``CHUNK``, ``MODE``), re-exported;
 - validation: ``configuration``, ``controller``, ``maneuver``, ``params``, ``perturbation_set``,
   ``pass_criterion``, ``require_robust_gain``, ``sensitivity_rows`` and ``check`` (a whole cell
   built, not compiled), each raising ``ValueError`` with the core's own message;
 - running: ``run_rows`` (the rows of some draws of a cell) and ``device_count``.
 
-A ``Cell`` is one cell's user-level settings, typed and frozen (``omnijax.settings``, re-exported).
+A ``Cell`` is one cell's user-level settings, typed and frozen, and its sections are the models
+the sweep file's model is built of (``omnijax.settings``, re-exported), from the blocks of
+``omnijax.fields`` (re-exported: ``Section``, ``number``, ``Choice``, ``Checked``, ``refuse``, ...).
 This module imports the core lazily: importing the front door does not start jax.
 """
 from __future__ import annotations
 
 from . import defaults as D, plugins as P
+from .fields import (
+    HERE as HERE,
+    Checked as Checked,
+    Choice as Choice,
+    Section as Section,
+    kind as kind,
+    number as number,
+    refuse as refuse,
+)
 from .settings import (
     MODES as MODES,
     BisectSettings as BisectSettings,
     Cell,
     CriteriaSettings as CriteriaSettings,
+    FalsifySettings as FalsifySettings,
     LimitSettings as LimitSettings,
     SensitivitySettings as SensitivitySettings,
     SimSettings as SimSettings,
+    allocations as allocations,
+    attitudes as attitudes,
+    dtypes as dtypes,
+    initial_states as initial_states,
+    readings as readings,
 )
 
 # The defaults, re-exported (the values live in omnijax.defaults only).
-SIM, LIMITS, CRITERIA, PASS, BISECT, SENSITIVITY = D.SIM, D.LIMITS, D.CRITERIA, D.PASS, D.BISECT, D.SENSITIVITY
-AXES, SEED, DRAWS, CHUNK, MODE = D.AXES, D.SEED, D.DRAWS, D.CHUNK, D.MODE
+PASS, AXES, SEED, DRAWS, CHUNK, MODE = D.PASS, D.AXES, D.SEED, D.DRAWS, D.CHUNK, D.MODE
 PLUGIN_MODULE_RE = P.MODULE_RE  # what a sweep's ``plugins`` entry looks like (a dotted module name)
 
 
@@ -74,35 +90,6 @@ def perturbation_kinds() -> dict:
     P.load_installed()
     return {name: (k.doc, k.unit, {opt: (v, perturbations._choices(name, opt)) for opt, v in k.options.items()})
             for name, k in perturbations.KINDS.items()}
-
-
-def allocations() -> tuple:
-    from .control.bounded import ALLOCATIONS
-
-    return tuple(ALLOCATIONS)
-
-
-def attitudes() -> tuple:
-    from .attitude import ATTITUDES
-
-    return ATTITUDES
-
-
-def initial_states() -> tuple:
-    from .rollout import INITIAL_STATES
-
-    return INITIAL_STATES
-
-
-def dtypes() -> tuple:
-    return ("float32", "float64")
-
-
-def readings() -> tuple:
-    """The readings of kappa in a bisection: one scale, or [kappa_t, kappa_r]."""
-    from .bisect import READINGS
-
-    return READINGS
 
 
 def param_names() -> tuple:

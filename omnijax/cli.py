@@ -168,7 +168,9 @@ def _sweep(args) -> dict:
         text = (f"shard {info['shard']}: {stats.get('parts_run', 0)} parts run; {stats.get('parts_present', 0)} of "
                 f"{stats.get('parts_total', 0)} parts in {folder} (the report follows when the last shard ends)")
     info["text"] = text
-    info["stderr"] = f"results: {folder} ({wall:.1f} s)"
+    t = stats.get("timing")
+    built = f"; {t['programs']} programs built in {t['compile_s']:.1f} s, flown in {t['flying_s']:.1f} s" if t else ""
+    info["stderr"] = f"results: {folder} ({wall:.1f} s{built})"
     return info
 
 

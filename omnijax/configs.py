@@ -13,6 +13,7 @@ from __future__ import annotations
 import functools
 from dataclasses import dataclass
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -261,12 +262,15 @@ def hover_command(cfg: Configuration, p: Params):
     return inverse(cfg, min_norm_solve(G_b(cfg, p), w, scale=p.k_f))
 
 
+_G_b_jit = jax.jit(G_b, static_argnums=0)  # one small program per airframe, not ~50 eager ops (0.14 s, not 0.7 s)
+
+
 def rank(cfg: Configuration, p: Params | None = None) -> int:
     """Numerical rank of G_b (scaled by 1/k_f so that the tolerance is meaningful)."""
     from .params import default_params
 
     p = default_params(jnp.float32) if p is None else p
-    M = np.asarray(G_b(cfg, p), dtype=np.float64) / float(p.k_f)
+    M = np.asarray(_G_b_jit(cfg, p), dtype=np.float64) / float(p.k_f)
     return int(np.linalg.matrix_rank(M, tol=1e-5))
 
 

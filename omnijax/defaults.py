@@ -56,12 +56,18 @@ PASS = dict(settle_tol=1.0,  # s, settling_time <= baseline + this
 KAPPA = 1.0  # scale of the SMC's robust gain k (simulate mode; sensitivity mode: the designed kappa_o)
 BISECT = dict(kappa_o=1.0,  # the designed gain scale: the search starts there, UIF >= 1
               kappa_hi=100.0,  # top of the bracket
-              iterations=8,  # bisection steps
+              iterations=8,  # the resolution of this many bisection steps (the root finder's target)
               scan_points=5,  # points of the geometric bracket scan
               reading="scalar",  # 'scalar': one kappa; 'vector': [kappa_t, kappa_r]
               criterion_draws=128,  # draws of the criterion-sensitivity searches (half, double); 0: none
               holdout=True,  # check the certificate on a held-out batch of as many draws
               beta=1e-6)  # confidence parameter of the certificate
+
+# --- falsify: the worst case by CMA-ES ---
+FALSIFY = dict(budget=1024,  # draws the search flies
+               monte_carlo=1024,  # plain Monte Carlo draws flown beside it (the comparison)
+               population=64,  # CMA-ES candidates per generation: one runner call
+               sigma0=0.3)  # CMA-ES initial step size, in quantile units (the search box is [0, 1]^D)
 
 # --- sensitivity: Saltelli design and Sobol' indices ---
 SENSITIVITY = dict(samples=1024,  # N, base samples (a power of 2): N (D + 2) rows for D factors

@@ -7,8 +7,6 @@ A float64 cell runs inside ``precision.x64()``: jax's global configuration is le
 """
 from __future__ import annotations
 
-from dataclasses import asdict
-
 import numpy as np
 import pandas as pd
 
@@ -24,7 +22,7 @@ def build(cell: Cell | dict):
     cell = Cell.from_dict(cell)
     plugins.load_installed()
     plugins.load(list(cell.plugins))
-    sim_opts = asdict(cell.sim)
+    sim_opts = cell.sim.model_dump()
     dtype = setup.DTYPES.get(sim_opts.pop("dtype"))
     if dtype is None:
         raise ValueError(f"sim.dtype must be one of {list(setup.DTYPES)}")
@@ -33,7 +31,7 @@ def build(cell: Cell | dict):
                          actuator_dynamics=perturbations.actuator_dynamics(specs),
                          sequences=perturbations.has_sequences(specs), **sim_opts)
     inputs = setup.make_inputs(sim, cell.maneuver, cell.params, cell.gains, specs, cell.limits.omega_max,
-                               cell.limits.angle_max_deg, asdict(cell.criteria), dtype)
+                               cell.limits.angle_max_deg, cell.criteria.model_dump(), dtype)
     return sim, inputs
 
 
@@ -82,7 +80,8 @@ def run_chunk(cell: Cell | dict, draws, devices=None, chunk: int | None = None) 
     simulate: one run per draw at ``kappa``. bisect: kappa*_n per draw against the baseline (the
     nominal plant at kappa_o, run once here), the certificate and its held-out batch, and the
     criterion-sensitivity searches; ``draws`` must be all the cell's draws (the certificate is a
-    statement about them). sensitivity: ``draws`` index rows of the cell's Saltelli design; each row
+    statement about them). falsify: the Monte Carlo draws and the CMA-ES search's (``falsify``).
+    sensitivity: ``draws`` index rows of the cell's Saltelli design; each row
     is flown at kappa_o with the magnitudes at the design's quantiles and the signs of one fixed draw."""
     cell = Cell.from_dict(cell)
     with precision.scope(cell.sim.dtype):
@@ -112,7 +111,11 @@ def _run_chunk(cell: Cell, draws: np.ndarray, devices, chunk: int) -> pd.DataFra
         from . import sensitivity
 
         return rows(cell, sensitivity.run_rows(cell, sim, inputs, seed, draws, crit, size, devices))
-    opts = asdict(cell.bisect)
+    if mode == "falsify":
+        from . import falsify
+
+        return rows(cell, falsify.run_rows(cell, sim, inputs, seed, draws, crit, size, devices))
+    opts = cell.bisect.model_dump()
     kappa_o, reading = float(opts["kappa_o"]), opts["reading"]
     search_opts = {k: opts[k] for k in ("kappa_o", "kappa_hi", "iterations", "scan_points", "reading")}
     base = bisect.baseline(sim, inputs, seed, kappa_o, reading, size, devices)
@@ -135,6 +138,7 @@ def _run_chunk(cell: Cell, draws: np.ndarray, devices, chunk: int) -> pd.DataFra
             res[f"criterion_subset_{name}"] = sub
             res[f"kappa_star_{name}"] = np.where(sub, res[f"kappa_star_{name}"], np.nan)
             res[f"unreachable_{name}"] = res[f"unreachable_{name}"] & sub
+    res["margin"] = crit.margin(res, base)  # at kappa* (at the scan's last point where unreachable)
     res["holdout_draw"] = hold
     res["deterministic"] = np.full(len(draws), same)
     res.update({f"baseline_{k}": np.repeat(np.asarray(base[k])[:1], len(draws))

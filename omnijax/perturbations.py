@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import turbulence
+from . import fusion, turbulence
 from .actuators import ActuatorParams
 from .params import Params
 
@@ -409,9 +409,12 @@ def _short(ps: PerturbationSet, key, q, length: int) -> dict:
     """{kind: (magnitude, sign)}, each (length,), of every ``SHORT`` kind at once, by one vmap of
     ``_draw`` over the kinds. A kind's first n elements are its draw of n values (``_draw``), so
     these are the values of one call per kind; one call instead of 13 matters because XLA:CPU
-    compiles each random call into a loop of its own (compile time)."""
+    compiles each random call into a loop of its own (compile time). They are kept (``fusion.kept``):
+    XLA:CPU would otherwise fuse a copy of the normal sample's inverse error function into each of
+    their ~20 readers (docs/performance.md, "The prelude's compile")."""
     idx = np.array([INDEX[n] for n in SHORT])
-    mag, sign = jax.vmap(lambda i, qi: _draw(ps, i, key, (length,), qi))(jnp.asarray(idx), q[idx])
+    mag, sign = fusion.kept(lambda k, qs: jax.vmap(lambda i, qi: _draw(ps, i, k, (length,), qi))(jnp.asarray(idx), qs),
+                            key, q[idx])
     return {n: (mag[j], sign[j]) for j, n in enumerate(SHORT)}
 
 

@@ -10,6 +10,7 @@ draw, failed ones included: ``failure_rate.png`` (per cell, by status) and
 """
 from __future__ import annotations
 
+import importlib
 import math
 from pathlib import Path
 
@@ -124,38 +125,26 @@ def metrics_figure(df: pd.DataFrame, table: pd.DataFrame, path: Path) -> list[Pa
     return written
 
 
-def _npcf(df):
-    from .power import npcf_table
+def _lazy_table(module: str, name: str):
+    """The table function ``name`` of ``module``, imported when a report asks for it (the modes'
+    modules pull in scipy, SALib or cma)."""
 
-    return npcf_table(df)
+    def table(df):
+        return getattr(importlib.import_module(f"{__package__}.{module}"), name)(df)
 
-
-def _uif(df):
-    from .bisect import uif_table
-
-    return uif_table(df)
+    return table
 
 
-def _uif_figure(df, table, path):
-    from .bisect import uif_figure
+def _lazy_figure(module: str, name: str, file: str, of_rows: bool = False):
+    """The figure function ``name`` of ``module`` drawn into ``file``, from the table (or, ``of_rows``,
+    the rows); imported when a report asks for it."""
 
-    out = Path(path) / "uif.png"
-    uif_figure(table, out)
-    return [out]
+    def figure(df, table, path):
+        out = Path(path) / file
+        getattr(importlib.import_module(f"{__package__}.{module}"), name)(df if of_rows else table, out)
+        return [out]
 
-
-def _sensitivity(df):
-    from .sensitivity import sensitivity_table
-
-    return sensitivity_table(df)
-
-
-def _sensitivity_figure(df, table, path):
-    from .sensitivity import sensitivity_figure
-
-    out = Path(path) / "sobol.png"
-    sensitivity_figure(table, out)
-    return [out]
+    return figure
 
 
 def _npcf_figure(df, table, path):
@@ -168,8 +157,12 @@ def _npcf_figure(df, table, path):
     return [out]
 
 
-TABLES = {"metrics": metrics_table, "npcf": _npcf, "uif": _uif, "sensitivity": _sensitivity}
-FIGURES = {"metrics": metrics_figure, "npcf": _npcf_figure, "uif": _uif_figure, "sensitivity": _sensitivity_figure}
+TABLES = {"metrics": metrics_table, "npcf": _lazy_table("power", "npcf_table"),
+          "uif": _lazy_table("bisect", "uif_table"), "sensitivity": _lazy_table("sensitivity", "sensitivity_table"),
+          "falsify": _lazy_table("falsify", "falsify_table")}
+FIGURES = {"metrics": metrics_figure, "npcf": _npcf_figure, "uif": _lazy_figure("bisect", "uif_figure", "uif.png"),
+           "sensitivity": _lazy_figure("sensitivity", "sensitivity_figure", "sobol.png"),
+           "falsify": _lazy_figure("falsify", "falsify_figure", "falsify.png", of_rows=True)}
 
 
 def _cell(v) -> str:
@@ -218,7 +211,7 @@ def report(folder, table: str | None = None, figures: bool = True) -> tuple[pd.D
         "uif" if sweep.get("mode") == "bisect" else "metrics")
     if name not in TABLES:
         raise SweepError(f"unknown report table {name!r}; expected one of {sorted(TABLES)}")
-    needs = {"uif": "bisect", "sensitivity": "sensitivity"}.get(name)
+    needs = {"uif": "bisect", "sensitivity": "sensitivity", "falsify": "falsify"}.get(name)
     if needs and sweep.get("mode") != needs:
         raise SweepError(f"{folder}: the {name} table needs a sweep of mode {needs} (this one is "
                          f"{sweep.get('mode', 'unknown')}); try --table metrics")

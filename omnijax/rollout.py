@@ -411,17 +411,24 @@ def control_step(sim: Sim, cell: CellInputs, lane: Lane, c: Carry, k):
 def blocks(sim: Sim, n_steps):
     """(control steps per block, number of blocks) of the time loop: blocks of ``sim.block_steps``
     (static: ``setup.make_sim`` takes ``BLOCK_STEPS``, or the power of two at or above a shorter
-    flight), as many as cover ``n_steps`` (traced or not); the last block's tail of steps past the
-    flight changes nothing but costs a step each."""
+    flight), as many as cover ``n_steps`` (traced or not); the last block stops at the flight's end
+    (``run_block``)."""
     b = sim.block_steps
     return b, (n_steps + b - 1) // b
 
 
-def run_block(sim: Sim, cell: CellInputs, lane: Lane, c: Carry, b):
-    """Control steps of block b: (Carry, series); steps past the flight (the last block's tail)
-    change nothing (``control_step``: no draw is alive in them)."""
+def run_block(sim: Sim, cell: CellInputs, lane: Lane, c: Carry, b, whole: bool = False):
+    """Control steps of block b: (Carry, series). It stops at the flight's last step (a loop of
+    traced length, no tail of idle steps) where ``b`` is the same for every draw of a batch (the
+    callers' loops over blocks but ``fly``'s while loop, whose count vmap batches: a loop bound
+    that differs per lane is a loop that selects every lane's carry at every step). ``whole``
+    (static), and for a recording Sim (the series has its static length): a scan of the whole
+    block, whose steps past the flight change nothing (``control_step``)."""
     block = sim.block_steps
-    return jax.lax.scan(lambda c, k: control_step(sim, cell, lane, c, k), c, b * block + jnp.arange(block))
+    if sim.record or whole:
+        return jax.lax.scan(lambda c, k: control_step(sim, cell, lane, c, k), c, b * block + jnp.arange(block))
+    end = jnp.minimum((b + 1) * block, numbers(sim, cell).n_steps)
+    return jax.lax.fori_loop(b * block, end, lambda k, c: control_step(sim, cell, lane, c, k)[0], c), None
 
 
 def undecided(sim: Sim, cell: CellInputs, lane: Lane, c: Carry, b):
@@ -470,7 +477,7 @@ def fly(sim: Sim, cell: CellInputs, lane: Lane, carry: Carry, kappa):
                                   lambda b, c: run_block(sim, cell, lane, c, b)[0], carry)
     else:
         _, final = jax.lax.while_loop(lambda s: undecided(sim, cell, lane, s[1], s[0]),
-                                      lambda s: (s[0] + 1, run_block(sim, cell, lane, s[1], s[0])[0]),
+                                      lambda s: (s[0] + 1, run_block(sim, cell, lane, s[1], s[0], whole=True)[0]),
                                       (jnp.int32(0), carry))
     return finish(sim, cell, final, kappa), series
 
@@ -490,13 +497,17 @@ def prepare_batch(sim: Sim, cell: CellInputs, kappas, keys, quantiles=None, boun
 
 
 def rollout_batch(sim: Sim, cell: CellInputs, kappas, keys, quantiles=None, bounds=None):
-    """``vmap(rollout)`` over a batch (leading axis): ``fly_batch`` of ``prepare_batch``, in one
-    program (values that every draw shares, such as the controller's nominal model, stay unbatched),
-    with the same rows as one draw at a time. Returns (metrics, sampled), and for a recording Sim
+    """``vmap(rollout)`` over a batch (leading axis), with the same rows as one draw at a time.
+    Where the batch is compacted (``compaction_windows``), ``fly_batch`` of ``prepare_batch``;
+    otherwise one ``vmap`` of the whole rollout, so that what every draw shares stays unbatched
+    in the time loop: across the two vmaps every prepared value is a batch, and the step was 14 %
+    slower (docs/performance.md, "One vmap"). Returns (metrics, sampled), and for a recording Sim
     (metrics, sampled, series)."""
+    if sim.record or not sim.early_stop or not compaction_windows(kappas.shape[0]):
+        with fusion.barrier(cell.barrier):
+            return jax.vmap(lambda k, key, q, b: rollout(sim, cell, k, key, q, b))(kappas, keys, quantiles, bounds)
     lanes, carry, sampled = prepare_batch(sim, cell, kappas, keys, quantiles, bounds)
-    flown = fly_batch(sim, cell, lanes, carry, kappas)
-    return (flown[0], sampled, flown[1]) if sim.record else (flown, sampled)
+    return fly_batch(sim, cell, lanes, carry, kappas), sampled
 
 
 def fly_batch(sim: Sim, cell: CellInputs, lanes: Lane, carry: Carry, kappas):

@@ -18,7 +18,7 @@ from jax.sharding import Mesh, PartitionSpec as P
 
 from . import cache, chunks, compiled, defaults as D, perturbations
 from .metrics import DECIDABLE
-from .rollout import CellInputs, Sim, rollout_batch, span, structure
+from .rollout import CellInputs, Sim, compaction_windows, rollout_batch, span, structure
 
 
 @compiled.cached
@@ -56,6 +56,15 @@ def batch_size(devices=None, sim: Sim | None = None, cell: CellInputs | None = N
     """Draws per runner call on these devices' backend for this cell (``chunks.draws_per_call``)."""
     devices = local_devices() if devices is None else tuple(devices)
     return chunks.draws_per_call(devices, sim, cell)
+
+
+def free_lanes(chunk: int, devices=None) -> int:
+    """Draws a call of ``chunk`` draws flies at the cost of one: its smallest compaction window over
+    the devices (``rollout.compaction_windows``: fewer undecided draws than that still fly that many
+    lanes), or the whole chunk where it does not compact."""
+    nd = len(local_devices() if devices is None else devices)
+    per = -(-chunk // nd)
+    return nd * min(compaction_windows(per) or (per,))
 
 
 STOP = -1e30  # the early-stopping bound of a padding row: every lower bound exceeds it

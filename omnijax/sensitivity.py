@@ -197,6 +197,7 @@ def run_rows(cell, sim, inputs, seed: int, draws, crit, batch: int = 1024, devic
     res = runner.run_draws(sim, inputs, seed, key, kappa=kappa_o, chunk=batch, devices=devices,
                            quantiles=quantile_matrix(X[draws], names))
     res["pass"] = crit.passes(res, base).astype(float)
+    res["margin"] = crit.margin(res, base)
     res["draw"], res["key_draw"] = draws, key
     res["factors"] = np.full(len(draws), "+".join(names))
     res.update({f"{Q_PREFIX}{name}": X[draws, j] for j, name in enumerate(names)})

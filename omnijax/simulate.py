@@ -216,10 +216,11 @@ def _lanes(cell: dict, draw: int, start: int, stop: int, batch: int, n_dev: int)
     return lanes[d * b:(d + 1) * b], lane
 
 
-def _batched(cell: dict, lanes, lane: int, record: bool, n_dev: int):
+def _batched(cell: dict, lanes, lane: int, record: bool, n_dev: int, quantiles=None):
     """Fly ``lanes`` as one device's share of a part, in the sweep's compiled shape: the same
     lanes on each of ``n_dev`` devices (XLA compiles a sharded program differently from a
-    one-device one, so the device count matters too). Returns Result, or (metrics, sampled)."""
+    one-device one, so the device count matters too); ``quantiles`` (K,) fix every lane's
+    magnitudes (a falsify row; None: random). Returns Result, or (metrics, sampled)."""
     import jax
     import jax.numpy as jnp
 
@@ -232,7 +233,8 @@ def _batched(cell: dict, lanes, lane: int, record: bool, n_dev: int):
         idx = np.tile(np.asarray(lanes), n_dev)
         n = len(idx)
         fn = runner._chunk_fn(sim, tuple(jax.local_devices()[:n_dev]))
-        quantiles = jnp.full((n, len(perturbations.NAMES)), jnp.nan, f)
+        quantiles = jnp.asarray(np.broadcast_to(np.full(len(perturbations.NAMES), np.nan) if quantiles is None
+                                                else quantiles, (n, len(perturbations.NAMES))), f)
         res = fn(inputs, jnp.full((n,), float(cell.get("kappa", D.KAPPA)), f), jnp.asarray(idx, jnp.uint32),
                  jnp.uint32(int(cell.get("seed", D.SEED))), quantiles,
                  jnp.full((n, len(metrics.DECIDABLE)), jnp.inf, f))
@@ -261,7 +263,18 @@ def replay(folder, cell_id: str, draw: int, overrides: dict | None = None) -> Re
     cell = dict(meta["cell"])
     mode = cell.get("mode", D.MODE)
     notes = []
-    if mode != "simulate":  # a search row: fly it at its kappa*
+    quantiles = None
+    if mode == "falsify":  # its key and quantiles, at the cell's kappa, in the shape of one generation's call
+        from .perturbations import INDEX, NAMES
+
+        quantiles = np.full(len(NAMES), np.nan)
+        for k, v in row.items():
+            if k.startswith("q_") and k[2:] in INDEX and v is not None and np.isfinite(v):
+                quantiles[INDEX[k[2:]]] = v
+        pop = int(cell["falsify"]["population"])
+        cell = {k2: v for k2, v in cell.items() if k2 not in ("falsify", "pass")}
+        cell["mode"] = "simulate"
+    elif mode != "simulate":  # a search row: fly it at its kappa*
         k = row.get("kappa_star", math.nan)
         cell = {k2: v for k2, v in cell.items() if k2 not in ("bisect", "pass")}
         cell.update(mode="simulate", kappa=float(k) if np.isfinite(k) else 1.0)
@@ -279,7 +292,10 @@ def replay(folder, cell_id: str, draw: int, overrides: dict | None = None) -> Re
     if not n_dev:
         n_dev = jax.local_device_count()
         notes.append(f"the part does not record its device count; assumed {n_dev}")
-    lanes, lane = _lanes(cell, draw, start, stop, batch, n_dev)
+    if quantiles is not None:  # every lane of one device flies the row's draw
+        lanes, lane = np.full(-(-pop // n_dev), int(row["key_draw"])), 0
+    else:
+        lanes, lane = _lanes(cell, draw, start, stop, batch, n_dev)
     have = jax.local_device_count()
     exact = have >= n_dev
     if not exact:
@@ -287,9 +303,9 @@ def replay(folder, cell_id: str, draw: int, overrides: dict | None = None) -> Re
                      "may differ in the last float32 digits")
         n_dev = have
     if _series_bytes(cell, len(lanes) * n_dev) <= RECORD_BUDGET:
-        res = _batched(cell, lanes, lane, True, n_dev)
+        res = _batched(cell, lanes, lane, True, n_dev, quantiles)
     else:  # too many lanes to record: the row's metrics from the batch, the series from one draw
-        metrics_, sampled = _batched(cell, lanes, lane, False, n_dev)
+        metrics_, sampled = _batched(cell, lanes, lane, False, n_dev, quantiles)
         one = fly(cell, int(lanes[lane]))
         notes.append(f"time series from a single-draw flight (its metrics differ from the row by "
                      f"{rel_diff(one.metrics, row):.2g} relative); metrics from the part's batch")

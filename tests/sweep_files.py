@@ -36,7 +36,7 @@ class Counting(LocalExecutor):
         super().__init__()
         self.names = []
 
-    def map(self, parts):
-        for p, df in super().map(parts):
+    def map(self, parts, status=None):
+        for p, df in super().map(parts, status):
             self.names.append(p.name)
             yield p, df

@@ -1,6 +1,7 @@
 """Running a sweep into a folder: parts, manifest, metadata, atomic writes, the folder rules
 (overwrite protection, resume), where a sweep file may write, shards, and a killed run
 resumed to the same rows."""
+import io as io_text
 import json
 import os
 import signal
@@ -24,13 +25,30 @@ def load(tmp_path, text=TINY, name="tiny.yaml"):
     return sweep.load(path), path
 
 
+PROGRESS: dict = {}  # what the ``done`` sweep's progress bar wrote, and its stats
+
+
 @pytest.fixture(scope="module")
 def done(tmp_path_factory):
-    """One finished tiny sweep: (sweep, source, folder, rows)."""
+    """One finished tiny sweep: (sweep, source, folder, rows); its progress bar's text and
+    ``stats`` in ``PROGRESS``."""
     tmp = tmp_path_factory.mktemp("done")
     sw, src = load(tmp)
-    folder = sweep.run(sw, src, out=tmp / "out", progress=False)
+    stream, stats = io_text.StringIO(), {}
+    folder = sweep.run(sw, src, out=tmp / "out", progress=True, stream=stream, stats=stats)
+    PROGRESS.update(text=stream.getvalue(), stats=stats)
     return sw, src, folder, rows(folder)
+
+
+def test_the_run_says_what_it_compiled_and_how_long_it_took(done):
+    """Issue 36, "visible": the bar says "compiling" while the first part waits for its program; the
+    manifest and the stats record the programs built and the seconds compiling, waiting and flying."""
+    _, _, folder, _ = done
+    timing = json.loads((folder / "_sweep.json").read_text())["timing"]
+    assert timing == PROGRESS["stats"]["timing"]
+    assert timing["programs"] == 1  # both cells (none, mass) share one structure
+    assert timing["compile_s"] > 0 and timing["flying_s"] > 0 and 0 < timing["waiting_s"] <= timing["compile_s"] + 1
+    assert "compiling" in PROGRESS["text"] and "6/6" in PROGRESS["text"]
 
 
 def test_parts_manifest_and_metadata(done):

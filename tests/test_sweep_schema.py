@@ -69,7 +69,7 @@ def test_unknown_grid_axis(tmp_path):
     ("seed: true", "seed: expected an integer, got a boolean True"),
     ("seed: -1", "seed: expected an integer >= 0, got -1"),
     ("chunk: [1]", "chunk: expected an integer, got a list [1]"),
-    ("mode: optimize", "mode: expected one of ['simulate', 'bisect', 'sensitivity'], got 'optimize'"),
+    ("mode: optimize", "mode: expected one of ['simulate', 'bisect', 'sensitivity', 'falsify'], got 'optimize'"),
     ("name: my sweep", "name: expected a name of letters, digits, '_' or '-', got 'my sweep'"),
     ("sim: {duration: long}", "sim.duration: expected a number, got a string 'long'"),
     ("sim: {dtype: float16}", "sim.dtype: expected one of ['float32', 'float64'], got 'float16'"),
@@ -246,7 +246,7 @@ def test_bisect_mode_keys(tmp_path):
                               max_att_tol_deg=0.5, max_chatter_omega=None, max_chatter_beta=None,
                               max_sat_omega_frac=None, max_sat_angle_frac=None)
     assert sweep.cells(sw)[0]["pass"] == sw["pass"] and sweep.cells(sw)[0]["bisect"] == sw["bisect"]
-    assert "pass: only used with mode: bisect or sensitivity (this sweep has mode: simulate)" in error(
+    assert "pass: only used with mode: bisect, sensitivity or falsify (this sweep has mode: simulate)" in error(
         write(tmp_path, BASE + "pass: {settle_tol: 1}\n"))
 
 
@@ -368,3 +368,22 @@ def test_cli_validate_prints_the_warning_and_succeeds(tmp_path, capsys):
     err = capsys.readouterr().err
     lines = [ln for ln in err.splitlines() if ln.startswith("omnijax: warning: ")]
     assert len(lines) == 4 and lines[0].startswith(f"omnijax: warning: {path}: cell c0001: the gyroscopic"), err
+
+
+def test_one_model_gives_the_defaults_the_cell_settings_and_the_json_schema():
+    """The sweep file is declared once (``sweep.model``): its keys, each section's keys and defaults
+    (``omnijax.defaults``) are those of ``omnijax schema``, and the Cell's sections are its models."""
+    from omnijax import cell, defaults as D, settings
+    from omnijax.sweep import json_schema, model, modes
+
+    js = json_schema.schema()
+    assert "$ref" not in json.dumps(js) and list(js["properties"]) == model.Sweep.keys()
+    for key, section in settings.SECTIONS.items():
+        props = js["properties"][key]["properties"]
+        assert list(props) == section.keys(), key
+        defaults = {k: p["default"] for k, p in props.items() if "default" in p}
+        assert defaults == {k: v for k, v in getattr(D, key.upper()).items() if v is not None}, key
+    assert tuple(modes.MODES) == cell.MODES
+    sw = sweep.check({"name": "x", "grid": {"config": "hedral"}})
+    c = cell.Cell.from_dict(sweep.cells(sw)[0])
+    assert c.sim == settings.SimSettings(**sw["sim"]) and c.limits == settings.LimitSettings()

@@ -14,6 +14,7 @@ import math
 import os
 import sys
 import threading
+import time
 import uuid
 import warnings
 from typing import NamedTuple
@@ -119,18 +120,39 @@ def program_key(part: Part) -> tuple:
     return (core.structure(cell), cell.get("sim", {}).get("dtype"), vector, part.batch)
 
 
+class Timing:
+    """What a local run spent, in seconds (``LocalExecutor.timing``, recorded in ``_sweep.json`` and
+    ``--json``): ``programs`` built (compiled, or loaded from the persistent cache: ``engine.warm``),
+    ``compile_s`` their build time summed over the threads that built them (they overlap),
+    ``waiting_s`` the time parts waited for a program, ``flying_s`` the time parts flew."""
+
+    def __init__(self):
+        self.lock = threading.Lock()
+        self.programs, self.compile_s, self.waiting_s, self.flying_s = 0, 0.0, 0.0, 0.0
+
+    def add(self, **seconds) -> None:
+        with self.lock:
+            for name, value in seconds.items():
+                setattr(self, name, getattr(self, name) + value)
+
+    def record(self) -> dict:
+        return dict(programs=self.programs, compile_s=round(self.compile_s, 3), waiting_s=round(self.waiting_s, 3),
+                    flying_s=round(self.flying_s, 3))
+
+
 class CompileAhead:
     """The programs of a list of parts, compiled on spare threads in the order the parts need them
     (``engine.warm``: compiled, or loaded from the persistent cache), while earlier parts fly:
     ``wait(part)`` returns once the part's programs are ready. A program that fails to build is left
     to its part, which raises the error itself."""
 
-    def __init__(self, parts, devices=None, threads: int | None = None):
+    def __init__(self, parts, devices=None, threads: int | None = None, timing: Timing | None = None):
         from concurrent.futures import ThreadPoolExecutor
 
         self.pool = ThreadPoolExecutor(max_workers=threads or usable_cpus(), thread_name_prefix="omnijax-compile")
         self.futures: dict = {}
         self.keys: dict = {}
+        self.timing = Timing() if timing is None else timing
         for p in parts:
             try:
                 key = program_key(p)
@@ -138,7 +160,12 @@ class CompileAhead:
                 continue
             self.keys[p.name] = key
             if key not in self.futures:
-                self.futures[key] = self.pool.submit(_warm, p.cell, p.batch, devices)
+                self.futures[key] = self.pool.submit(_warm, p.cell, p.batch, devices, self.timing)
+
+    def ready(self, part: Part) -> bool:
+        """Whether the part's programs are built (or not being built here)."""
+        fut = self.futures.get(self.keys.get(part.name))
+        return fut is None or fut.done()
 
     def wait(self, part: Part) -> None:
         fut = self.futures.get(self.keys.get(part.name))
@@ -151,11 +178,13 @@ class CompileAhead:
         self.pool.shutdown(wait=True)
 
 
-def _warm(cell: dict, batch: int, devices) -> None:
+def _warm(cell: dict, batch: int, devices, timing: Timing) -> None:
+    t0 = time.perf_counter()
     try:
         core.warm(cell, batch, devices)
     except Exception:  # noqa: BLE001  (the part raises it, with its context)
-        pass
+        return
+    timing.add(programs=1, compile_s=time.perf_counter() - t0)
 
 
 class LocalExecutor:
@@ -166,16 +195,29 @@ class LocalExecutor:
 
     def __init__(self, devices=None, ahead: bool = True):
         self.devices, self.ahead = devices, ahead
+        self.timing = Timing()
 
-    def map(self, parts):
+    def map(self, parts, status=None):
+        """Yields (part, rows) as the parts fly; ``status(text)`` (optional) hears "compiling" while
+        a part waits for its program and None when it flies (the progress bar)."""
         parts = list(parts)
         host_device_flags()
-        ahead = CompileAhead(parts, self.devices) if self.ahead and parts else None
+        self.timing = Timing()
+        ahead = CompileAhead(parts, self.devices, timing=self.timing) if self.ahead and parts else None
         try:
             for p in parts:
                 if ahead is not None:
+                    t0 = time.perf_counter()
+                    if status is not None and not ahead.ready(p):
+                        status("compiling")
                     ahead.wait(p)
-                yield p, run_part(p.cell, p.start, p.stop, p.batch, self.devices)
+                    self.timing.add(waiting_s=time.perf_counter() - t0)
+                if status is not None:
+                    status(None)
+                t0 = time.perf_counter()
+                rows = run_part(p.cell, p.start, p.stop, p.batch, self.devices)
+                self.timing.add(flying_s=time.perf_counter() - t0)
+                yield p, rows
         finally:
             if ahead is not None:
                 ahead.close()
@@ -257,7 +299,8 @@ class DaskExecutor:
                          "(start workers with --nthreads 1)\n")
         return seen
 
-    def map(self, parts):
+    def map(self, parts, status=None):
+        """Yields (part, rows) as the workers finish them (``status``: unused; the workers compile)."""
         from distributed import as_completed
 
         tag = uuid.uuid4().hex[:8]

@@ -4,7 +4,7 @@ Each cell is a JSON-able dict, the dict form of ``omnijax.cell.Cell``, with a
 stable ``cell_id`` (``c0000``, its index in expansion order) and ``labels``: the cell's
 coordinates as table columns (cell_id, config, controller, maneuver, perturbation, one
 column per overridden parameter, gains). Expansion order: grid axes in the order of
-``schema.AXES`` (the last varies fastest), then the zipped lists, fastest of all.
+``axes.AXES`` (the last varies fastest), then the zipped lists, fastest of all.
 
 A perturbation label names its kinds and, in parentheses, every magnitude or option that is
 not the kind's default: ``mass+bldc_error(U(0.02,0.05),sign=positive)``, so two cells that
@@ -17,7 +17,9 @@ import json
 import warnings
 
 from .. import cell as core
-from .schema import AXES, AXIS_DEFAULTS, SweepError, SweepWarning
+from .axes import AXES
+from .modes import MODES
+from .schema import AXIS_DEFAULTS, SweepError, SweepWarning
 
 
 def coordinates(sweep: dict) -> list[dict]:
@@ -126,12 +128,10 @@ def cells(sweep: dict) -> list[dict]:
                     seed=sweep["seed"], labels=labels)
         if sweep.get("plugins"):
             cell["plugins"] = sweep["plugins"]
-        if sweep["mode"] == "bisect":
-            cell.update({"bisect": sweep["bisect"], "pass": sweep["pass"]})
-        else:
+        mode = MODES[sweep["mode"]]
+        if mode.kappa:
             cell["kappa"] = v["kappa"]
-        if sweep["mode"] == "sensitivity":
-            cell.update({"sensitivity": sweep["sensitivity"], "pass": sweep["pass"]})
+        cell.update({key: sweep[key] for key in mode.sections})
         out.append(cell)
     return out
 

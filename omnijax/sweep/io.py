@@ -52,10 +52,14 @@ UNITS = {
     "k_m_plant": "N m s^2", "J_r_plant": "kg m^2", "e_plant": "m", "e_ctrl": "m", "tau_bldc": "s", "tau_servo": "s",
     "delay_steps_bldc": "plant steps", "delay_steps_servo": "plant steps", "xi_const_x": "g", "xi_const_y": "g",
     "xi_rand_mean_x": "g", "xi_rand_mean_y": "g", "M_d_x": "N m", "M_d_y": "N m", "M_d_z": "N m",
-    "rate_servo": "rad/s", "flown_time": "s", "unreachable": "1", "at_lower_bound": "1",
+    "rate_servo": "rad/s", "flown_time": "s", "unreachable": "1", "at_lower_bound": "1", "margin": "1",
     # parameter columns (omnijax.params.Params)
     "g": "m/s^2", "m": "kg", "l": "m", "e": "m", "J": "kg m^2", "k_f": "N s^2", "k_m": "N m s^2", "J_r": "kg m^2",
 }
+# What a derived column means, stored beside its unit (field metadata "meaning").
+MEANINGS = {"margin": "the pass criterion's signed margin (bisect.PassCriterion.margin): the smallest, over the "
+                      "checked columns, of (bound - value) / tolerance; >= 0 exactly where the draw passes, "
+                      "-inf for a draw that failed"}
 UNIT_PATTERNS = ((re.compile(r"(bldc|servo)_gain_\d+"), "1"), (re.compile(r"servo_offset_\d+"), "rad"))
 NULL_IF_INF = ("fail_time",)  # inf there means "did not happen": stored as null
 
@@ -143,7 +147,9 @@ def rows_table(df, meta: dict | None = None, categories: dict | None = None, lab
     table = pa.Table.from_pandas(df, preserve_index=False)
     registered = core.column_units()
     col_units = {f.name: u for f in table.schema if (u := unit(f.name, registered))}
-    fields = [f.with_metadata({"unit": col_units[f.name]}) if f.name in col_units else f for f in table.schema]
+    fields = [f.with_metadata({"unit": col_units[f.name], **({"meaning": MEANINGS[f.name]} if f.name in MEANINGS
+                                                            else {})}) if f.name in col_units else f
+              for f in table.schema]
     table = table.cast(pa.schema(fields, metadata=table.schema.metadata))
     attrs = {"labels": list(labels or []), "units": col_units}
     extra = {f"omnijax.{k}".encode(): json.dumps(v).encode() for k, v in (meta or {}).items()}

@@ -40,6 +40,11 @@ class Progress:
         if self.bar is not None:
             self.bar.update(n)
 
+    def status(self, text: str | None) -> None:
+        """What the run is doing beside the count ("compiling"), or nothing (None)."""
+        if self.bar is not None:
+            self.bar.set_postfix_str(text or "", refresh=True)
+
     def close(self) -> None:
         if self.bar is not None:
             self.bar.close()

@@ -37,7 +37,7 @@ from pathlib import Path
 
 from .. import cell as core
 from . import expand, io
-from .executors import LocalExecutor, Part
+from .executors import LocalExecutor, Part, Timing
 from .progress import Progress
 from .schema import SweepError
 
@@ -178,7 +178,9 @@ def run(sweep: dict, source: str = "<sweep>", out=None, resume=False, force=Fals
         progress=True, stream=None, shard=None, names=OPTION_NAMES, stats: dict | None = None) -> Path:
     """Run ``sweep`` (normalized) into ``out`` (default: its ``output``, confined to the
     working directory); returns the folder. ``stats`` (a dict) receives parts_total,
-    parts_shard, parts_run and parts_present."""
+    parts_shard, parts_run, parts_present and, from a local executor, this run's ``timing``
+    (``executors.Timing``: programs built, seconds compiling, waiting and flying), which the
+    finished folder's manifest also records (None from Dask: its workers compile)."""
     stream = sys.stderr if stream is None else stream
     prep = Prepared(sweep, source, shard)
     folder = resolve_output(confine(sweep["output"], source, names=names) if out is None else out)
@@ -204,7 +206,7 @@ def run(sweep: dict, source: str = "<sweep>", out=None, resume=False, force=Fals
     bar = Progress(len(prep.mine), done=len(prep.mine) - len(todo), enabled=progress, stream=stream)
     unrecorded, recorded_at = {}, time.monotonic()  # checksums not yet in the manifest
     try:
-        for part, df in executor.map(todo):
+        for part, df in executor.map(todo, status=bar.status):
             path = folder / io.PARTS / part.name
             with writing(f"the part {part.name}"):
                 io.write_table(path, prep.table(part, df, man))
@@ -219,13 +221,15 @@ def run(sweep: dict, source: str = "<sweep>", out=None, resume=False, force=Fals
             with contextlib.suppress(OSError, SweepError):
                 io.update_manifest(folder, man, unrecorded)
     present = {p.name for p in io.part_files(folder)}
+    timing = executor.timing.record() if isinstance(getattr(executor, "timing", None), Timing) else None
     if stats is not None:
         stats.update(parts_total=len(prep.parts), parts_shard=len(prep.mine), parts_run=len(todo),
-                     parts_present=len(present & {p.name for p in prep.parts}))
+                     parts_present=len(present & {p.name for p in prep.parts}), timing=timing)
     if present >= {p.name for p in prep.parts}:
         with writing("the finished folder"):
             rewritten = io.harmonize(folder)
-            io.update_manifest(folder, man, {p.name: io.checksum(p) for p in rewritten}, complete=True)
+            io.update_manifest(folder, {**man, "timing": timing}, {p.name: io.checksum(p) for p in rewritten},
+                               complete=True)
     return folder
 
 
@@ -275,7 +279,7 @@ def collect(sweep: dict, source: str = "<sweep>", executor=None, progress=True, 
     tables = {}
     bar = Progress(len(prep.mine), enabled=progress, stream=stream)
     try:
-        for part, df in executor.map(prep.mine):
+        for part, df in executor.map(prep.mine, status=bar.status):
             tables[part.name] = prep.table(part, df, man)
             bar.update()
     finally:
