@@ -41,6 +41,7 @@ from .settings import (
     LimitSettings as LimitSettings,
     SensitivitySettings as SensitivitySettings,
     SimSettings as SimSettings,
+    TuneSettings as TuneSettings,
     allocations as allocations,
     attitudes as attitudes,
     dtypes as dtypes,

@@ -69,6 +69,19 @@ FALSIFY = dict(budget=1024,  # draws the search flies
                population=64,  # CMA-ES candidates per generation: one runner call
                sigma0=0.3)  # CMA-ES initial step size, in quantile units (the search box is [0, 1]^D)
 
+# --- tune: robust gains ---
+TUNE = dict(kappa_o=1.0,  # the designed gain scale: the baseline (the nominal plant) flies there; bottom of the box
+            kappa_hi=100.0,  # top of the box of kappa_t and kappa_r
+            train=256,  # training draws every candidate flies (draws 0..train-1)
+            holdout=512,  # held-out draws of the certificate (draws train..train+holdout-1)
+            population=8,  # candidates per runner call: the scalar scan's points, CMA-ES's population
+            scan_rounds=3,  # rounds of the scalar scan (kappa_t = kappa_r), each narrowing its bracket
+            generations=8,  # CMA-ES generations over (log kappa_t, log kappa_r)
+            sigma0=0.15,  # CMA-ES initial step size, in units of the box's log width
+            epsilon=0.0,  # the training batch may fail this fraction of its draws
+            margin=0.0,  # a training draw counts as passing only with this margin (fraction of its tolerance) left
+            confidence=0.95)  # one-sided Clopper-Pearson level of the certified pass fraction
+
 # --- sensitivity: Saltelli design and Sobol' indices ---
 SENSITIVITY = dict(samples=1024,  # N, base samples (a power of 2): N (D + 2) rows for D factors
                    draw=0,  # the draw whose key fixes signs and per-actuator structure

@@ -81,6 +81,7 @@ def run_chunk(cell: Cell | dict, draws, devices=None, chunk: int | None = None) 
     nominal plant at kappa_o, run once here), the certificate and its held-out batch, and the
     criterion-sensitivity searches; ``draws`` must be all the cell's draws (the certificate is a
     statement about them). falsify: the Monte Carlo draws and the CMA-ES search's (``falsify``).
+    tune: every candidate gain's training draws and the held-out ones (``tune``).
     sensitivity: ``draws`` index rows of the cell's Saltelli design; each row
     is flown at kappa_o with the magnitudes at the design's quantiles and the signs of one fixed draw."""
     cell = Cell.from_dict(cell)
@@ -115,6 +116,10 @@ def _run_chunk(cell: Cell, draws: np.ndarray, devices, chunk: int) -> pd.DataFra
         from . import falsify
 
         return rows(cell, falsify.run_rows(cell, sim, inputs, seed, draws, crit, size, devices))
+    if mode == "tune":
+        from . import tune
+
+        return rows(cell, tune.run_rows(cell, sim, inputs, seed, draws, crit, size, devices))
     opts = cell.bisect.model_dump()
     kappa_o, reading = float(opts["kappa_o"]), opts["reading"]
     search_opts = {k: opts[k] for k in ("kappa_o", "kappa_hi", "iterations", "scan_points", "reading")}

@@ -26,15 +26,15 @@ from . import runner
 from .sensitivity import Q_PREFIX, factors, quantile_matrix
 
 
-def minimise(objective, dims: int, budget: int, population: int, sigma0: float, seed: int):
-    """CMA-ES on [0, 1]^dims from the centre: ``objective(X (pop, dims), start) -> (pop,)`` values
+def minimise(objective, dims: int, budget: int, population: int, sigma0: float, seed: int, x0=0.5):
+    """CMA-ES on [0, 1]^dims from ``x0`` (the centre): ``objective(X (pop, dims), start) -> (pop,)`` values
     for the candidates numbered start.. (their draw indices); returns (X (evals, dims), values,
     generation (evals,)) for every evaluation, at most ``budget``. A 1-D problem carries a
     dummy second coordinate (cma needs two); +-inf values are passed to cma as +-1e300."""
     import cma
 
     n = max(dims, 2)
-    es = cma.CMAEvolutionStrategy(np.full(n, 0.5), sigma0, {
+    es = cma.CMAEvolutionStrategy(np.resize(np.asarray(x0, float), n), sigma0, {
         "bounds": [0.0, 1.0], "popsize": population, "seed": int(seed) + 1, "verbose": -9,
         "tolfun": 0.0, "tolx": 0.0, "tolstagnation": 10 ** 9, "tolflatfitness": 10 ** 9})
     xs, fs, gens = [], [], []

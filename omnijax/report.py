@@ -159,10 +159,11 @@ def _npcf_figure(df, table, path):
 
 TABLES = {"metrics": metrics_table, "npcf": _lazy_table("power", "npcf_table"),
           "uif": _lazy_table("bisect", "uif_table"), "sensitivity": _lazy_table("sensitivity", "sensitivity_table"),
-          "falsify": _lazy_table("falsify", "falsify_table")}
+          "falsify": _lazy_table("falsify", "falsify_table"), "tune": _lazy_table("tune", "tune_table")}
 FIGURES = {"metrics": metrics_figure, "npcf": _npcf_figure, "uif": _lazy_figure("bisect", "uif_figure", "uif.png"),
            "sensitivity": _lazy_figure("sensitivity", "sensitivity_figure", "sobol.png"),
-           "falsify": _lazy_figure("falsify", "falsify_figure", "falsify.png", of_rows=True)}
+           "falsify": _lazy_figure("falsify", "falsify_figure", "falsify.png", of_rows=True),
+           "tune": _lazy_figure("tune", "tune_figure", "tune.png", of_rows=True)}
 
 
 def _cell(v) -> str:
@@ -211,7 +212,7 @@ def report(folder, table: str | None = None, figures: bool = True) -> tuple[pd.D
         "uif" if sweep.get("mode") == "bisect" else "metrics")
     if name not in TABLES:
         raise SweepError(f"unknown report table {name!r}; expected one of {sorted(TABLES)}")
-    needs = {"uif": "bisect", "sensitivity": "sensitivity", "falsify": "falsify"}.get(name)
+    needs = {"uif": "bisect", "sensitivity": "sensitivity", "falsify": "falsify", "tune": "tune"}.get(name)
     if needs and sweep.get("mode") != needs:
         raise SweepError(f"{folder}: the {name} table needs a sweep of mode {needs} (this one is "
                          f"{sweep.get('mode', 'unknown')}); try --table metrics")

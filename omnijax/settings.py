@@ -1,5 +1,5 @@
 """One cell's user-level settings, typed and frozen: ``Cell`` and the models of its sections
-(sim, limits, criteria; bisect, sensitivity and falsify, one per mode that has settings), declared once:
+(sim, limits, criteria; bisect, sensitivity, falsify and tune, one per mode that has settings), declared once:
 the sweep file's model (``omnijax.sweep.model``) checks its sections with them, the JSON Schema
 of ``omnijax schema`` is generated from them, and their defaults come from ``omnijax.defaults``.
 ``Cell.from_dict`` reads the JSON-able dict that ``sweep.expand`` writes (and the parts record),
@@ -16,7 +16,7 @@ from pydantic import AfterValidator, Field, model_validator
 from . import defaults as D
 from .fields import Choice, Flag, NonNegative, Positive, PositiveOrNone, Section, number, refuse
 
-MODES = ("simulate", "bisect", "sensitivity", "falsify")
+MODES = ("simulate", "bisect", "sensitivity", "falsify", "tune")
 
 
 # --- the allowed values of the choices (read from the core when a value is checked) ---------------
@@ -161,8 +161,50 @@ class FalsifySettings(Section):
         F["sigma0"], description="CMA-ES initial step size, quantile units (the search box is [0, 1]^D)")
 
 
+
+T = D.TUNE
+
+
+def _below_1(v):
+    if v >= 1:
+        refuse(f"expected a fraction in [0, 1), got {v!r}")
+    return v
+
+
+class TuneSettings(Section):
+    """The robust-gain design of mode tune (``omnijax.tune``, ``omnijax.defaults.TUNE``)."""
+
+    kappa_o: Positive = Field(T["kappa_o"], description="the designed gain scale: the baseline flies there; "
+                                                        "the bottom of the box")
+    kappa_hi: Positive = Field(T["kappa_hi"], description="top of the box of kappa_t and kappa_r, > kappa_o")
+    train: number(ge=1, integer=True) = Field(T["train"], description="training draws every candidate flies")
+    holdout: number(ge=1, integer=True) = Field(T["holdout"], description="held-out draws of the certificate")
+    population: number(ge=2, integer=True) = Field(T["population"], description="candidates per runner call (the "
+                                                   "scalar scan's points, the CMA-ES population)")
+    scan_rounds: number(ge=1, integer=True) = Field(T["scan_rounds"], description="rounds of the scalar scan")
+    generations: number(ge=0, integer=True) = Field(T["generations"], description="CMA-ES generations")
+    sigma0: Annotated[number(gt=0), AfterValidator(_at_most_1)] = Field(
+        T["sigma0"], description="CMA-ES initial step size, in units of the box's log width")
+    epsilon: Annotated[NonNegative, AfterValidator(_below_1)] = Field(
+        T["epsilon"], description="fraction of training draws allowed to fail, in [0, 1)")
+    margin: NonNegative = Field(T["margin"], description="margin a training draw must keep to count as passing "
+                                                        "(fraction of its tolerance)")
+    confidence: number(gt=0, lt=1) = Field(T["confidence"], description="one-sided Clopper-Pearson level of the "
+                                                                        "certified pass fraction")
+
+    @model_validator(mode="after")
+    def _box(self):
+        if not self.kappa_o < self.kappa_hi:
+            refuse(f"expected a number > tune.kappa_o = {self.kappa_o}, got {self.kappa_hi!r}", key="kappa_hi")
+        return self
+
+    def rows(self) -> int:
+        """Rows per cell: every candidate's training draws, then the held-out draws of the tuned and
+        the scalar gains (``omnijax.tune``)."""
+        return (self.scan_rounds + self.generations) * self.population * self.train + 2 * self.holdout
+
 SECTIONS = dict(sim=SimSettings, limits=LimitSettings, criteria=CriteriaSettings, bisect=BisectSettings,
-                sensitivity=SensitivitySettings, falsify=FalsifySettings)
+                sensitivity=SensitivitySettings, falsify=FalsifySettings, tune=TuneSettings)
 
 
 def _section(cls, given, name):
@@ -177,7 +219,8 @@ def _section(cls, given, name):
 class Cell:
     """One cell: configuration, controller, maneuver (name or mapping), parameter and gain
     overrides, perturbation specs, sections (sim, limits, criteria; bisect and pass in bisect
-    mode, sensitivity and pass in sensitivity mode, falsify and pass in falsify mode), kappa,
+    mode, sensitivity and pass in sensitivity mode, falsify and pass in falsify mode, tune and pass in
+    tune mode), kappa,
     seed, the labels of its rows and the plug-in modules it needs."""
 
     config: str
@@ -195,6 +238,7 @@ class Cell:
     pass_criterion: dict = field(default_factory=dict)  # the 'pass' section (bisect.PassCriterion)
     sensitivity: SensitivitySettings = SensitivitySettings()
     falsify: FalsifySettings = FalsifySettings()
+    tune: TuneSettings = TuneSettings()
     seed: int = D.SEED
     labels: dict = field(default_factory=dict)
     cell_id: str | None = None

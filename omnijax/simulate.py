@@ -124,8 +124,9 @@ def _scope(cell: dict):
     return precision.scope(Cell.from_dict(cell).sim.dtype)
 
 
-def fly(cell: dict, draw: int = 0, robust: bool = True) -> Result:
-    """One draw of a cell, unbatched, with its time series."""
+def fly(cell: dict, draw: int = 0, robust: bool = True, kappa=None) -> Result:
+    """One draw of a cell, unbatched, with its time series; ``kappa``: [kappa_t, kappa_r] (None: the
+    cell's kappa)."""
     import jax.numpy as jnp
 
     from . import control, engine, perturbations
@@ -137,7 +138,8 @@ def fly(cell: dict, draw: int = 0, robust: bool = True) -> Result:
         if not robust and rg is not None:
             inputs = inputs._replace(gains=inputs.gains._replace(**{rg: jnp.zeros_like(getattr(inputs.gains, rg))}))
         f = inputs.nominal.m.dtype
-        out, sampled, series = _flight(sim)(inputs, jnp.asarray(float(cell.get("kappa", D.KAPPA)), f),
+        kap = float(cell.get("kappa", D.KAPPA)) if kappa is None else np.asarray(kappa, float)
+        out, sampled, series = _flight(sim)(inputs, jnp.asarray(kap, f),
                                             perturbations.draw_key(int(cell.get("seed", D.SEED)), int(draw)))
         return _result(out, sampled, series, sim.cfg.input_names, attitude=sim.attitude)
 
@@ -216,11 +218,12 @@ def _lanes(cell: dict, draw: int, start: int, stop: int, batch: int, n_dev: int)
     return lanes[d * b:(d + 1) * b], lane
 
 
-def _batched(cell: dict, lanes, lane: int, record: bool, n_dev: int, quantiles=None):
+def _batched(cell: dict, lanes, lane: int, record: bool, n_dev: int, quantiles=None, kappa=None):
     """Fly ``lanes`` as one device's share of a part, in the sweep's compiled shape: the same
     lanes on each of ``n_dev`` devices (XLA compiles a sharded program differently from a
     one-device one, so the device count matters too); ``quantiles`` (K,) fix every lane's
-    magnitudes (a falsify row; None: random). Returns Result, or (metrics, sampled)."""
+    magnitudes (a falsify row; None: random); ``kappa`` [kappa_t, kappa_r] every lane's gain
+    scales (a tune row; None: the cell's kappa). Returns Result, or (metrics, sampled)."""
     import jax
     import jax.numpy as jnp
 
@@ -235,7 +238,9 @@ def _batched(cell: dict, lanes, lane: int, record: bool, n_dev: int, quantiles=N
         fn = runner._chunk_fn(sim, tuple(jax.local_devices()[:n_dev]))
         quantiles = jnp.asarray(np.broadcast_to(np.full(len(perturbations.NAMES), np.nan) if quantiles is None
                                                 else quantiles, (n, len(perturbations.NAMES))), f)
-        res = fn(inputs, jnp.full((n,), float(cell.get("kappa", D.KAPPA)), f), jnp.asarray(idx, jnp.uint32),
+        kap = (jnp.full((n,), float(cell.get("kappa", D.KAPPA)), f) if kappa is None
+               else jnp.asarray(np.broadcast_to(np.asarray(kappa, float), (n, 2)), f))
+        res = fn(inputs, kap, jnp.asarray(idx, jnp.uint32),
                  jnp.uint32(int(cell.get("seed", D.SEED))), quantiles,
                  jnp.full((n, len(metrics.DECIDABLE)), jnp.inf, f))
     if record:
@@ -263,7 +268,7 @@ def replay(folder, cell_id: str, draw: int, overrides: dict | None = None) -> Re
     cell = dict(meta["cell"])
     mode = cell.get("mode", D.MODE)
     notes = []
-    quantiles = None
+    quantiles = kappa = None
     if mode == "falsify":  # its key and quantiles, at the cell's kappa, in the shape of one generation's call
         from .perturbations import INDEX, NAMES
 
@@ -273,6 +278,11 @@ def replay(folder, cell_id: str, draw: int, overrides: dict | None = None) -> Re
                 quantiles[INDEX[k[2:]]] = v
         pop = int(cell["falsify"]["population"])
         cell = {k2: v for k2, v in cell.items() if k2 not in ("falsify", "pass")}
+        cell["mode"] = "simulate"
+    elif mode == "tune":  # its key at its [kappa_t, kappa_r], in the shape of the tune's calls
+        kappa = (float(row["kappa_t"]), float(row["kappa_r"]))
+        pop = int(cell["tune"]["population"]) * int(cell["tune"]["train"])
+        cell = {k2: v for k2, v in cell.items() if k2 not in ("tune", "pass")}
         cell["mode"] = "simulate"
     elif mode != "simulate":  # a search row: fly it at its kappa*
         k = row.get("kappa_star", math.nan)
@@ -292,7 +302,7 @@ def replay(folder, cell_id: str, draw: int, overrides: dict | None = None) -> Re
     if not n_dev:
         n_dev = jax.local_device_count()
         notes.append(f"the part does not record its device count; assumed {n_dev}")
-    if quantiles is not None:  # every lane of one device flies the row's draw
+    if quantiles is not None or kappa is not None:  # every lane of one device flies the row's draw
         lanes, lane = np.full(-(-pop // n_dev), int(row["key_draw"])), 0
     else:
         lanes, lane = _lanes(cell, draw, start, stop, batch, n_dev)
@@ -303,10 +313,10 @@ def replay(folder, cell_id: str, draw: int, overrides: dict | None = None) -> Re
                      "may differ in the last float32 digits")
         n_dev = have
     if _series_bytes(cell, len(lanes) * n_dev) <= RECORD_BUDGET:
-        res = _batched(cell, lanes, lane, True, n_dev, quantiles)
+        res = _batched(cell, lanes, lane, True, n_dev, quantiles, kappa)
     else:  # too many lanes to record: the row's metrics from the batch, the series from one draw
-        metrics_, sampled = _batched(cell, lanes, lane, False, n_dev, quantiles)
-        one = fly(cell, int(lanes[lane]))
+        metrics_, sampled = _batched(cell, lanes, lane, False, n_dev, quantiles, kappa)
+        one = fly(cell, int(lanes[lane]), kappa=kappa)
         notes.append(f"time series from a single-draw flight (its metrics differ from the row by "
                      f"{rel_diff(one.metrics, row):.2g} relative); metrics from the part's batch")
         res = one._replace(metrics=metrics_, sampled=sampled)

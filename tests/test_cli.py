@@ -32,14 +32,15 @@ def one_error_line(capsys, argv, code=1) -> str:
 SHIPPED = {"quick": "8 cells x 64 draws = 512 draws", "maneuvers": "4 cells x 1 draws = 4 draws",
            "paper_npcf": "12 cells x 1 draws = 12 draws", "paper_uif": "36 cells x 256 draws = 9216 draws",
            "montecarlo": "2 cells x 4096 draws = 8192 draws", "sensitivity": "1 cells x 14336 draws = 14336 draws",
-           "gyroscopic_lags": "9 cells x 1 draws = 9 draws"}
+           "gyroscopic_lags": "9 cells x 1 draws = 9 draws", "falsify": "1 cells x 5120 draws = 5120 draws",
+           "tune": "2 cells x 23552 draws = 47104 draws"}
 
 
 @pytest.mark.parametrize("name", sorted(SHIPPED))
 def test_shipped_sweeps_validate(capsys, name):
     assert cli.main(["validate", str(ROOT / "sweeps" / f"{name}.yaml")]) == 0
     out, err = capsys.readouterr()
-    assert SHIPPED[name] in out and ("c0001" in out or name == "sensitivity")  # sensitivity: one cell
+    assert SHIPPED[name] in out and ("c0001" in out or name in ("sensitivity", "falsify"))  # they have one cell
     # the sweeps that measure the gyroscopic reaction on instantaneous actuators warn (sensitivity's factors
     # range from no lag); the showcase flies real actuator bandwidths and does not
     assert ("omnijax: warning:" in err) == (name in ("paper_uif", "gyroscopic_lags", "sensitivity")), err
@@ -271,7 +272,7 @@ def test_schema_checks_the_shipped_sweeps(capsys):
     for path in sorted((ROOT / "sweeps").glob("*.yaml")):
         raw = yaml.safe_load(path.read_text())
         errors = [e.message for e in validator.iter_errors(raw) if not e.absolute_path or e.absolute_path[0] not in
-                  ("pass", "bisect", "sensitivity")]  # sections of the search modes: checked by omnijax validate
+                  ("pass", "bisect", "sensitivity", "falsify", "tune")]  # sections of the search modes: checked by omnijax validate
         assert not errors, f"{path.name}: {errors}"
     bad = list(validator.iter_errors({"name": "x", "grid": {"config": ["hedrall"]}, "colour": 1}))
     assert len(bad) == 2

@@ -69,7 +69,7 @@ def test_unknown_grid_axis(tmp_path):
     ("seed: true", "seed: expected an integer, got a boolean True"),
     ("seed: -1", "seed: expected an integer >= 0, got -1"),
     ("chunk: [1]", "chunk: expected an integer, got a list [1]"),
-    ("mode: optimize", "mode: expected one of ['simulate', 'bisect', 'sensitivity', 'falsify'], got 'optimize'"),
+    ("mode: optimize", "mode: expected one of ['simulate', 'bisect', 'sensitivity', 'falsify', 'tune'], got 'optimize'"),
     ("name: my sweep", "name: expected a name of letters, digits, '_' or '-', got 'my sweep'"),
     ("sim: {duration: long}", "sim.duration: expected a number, got a string 'long'"),
     ("sim: {dtype: float16}", "sim.dtype: expected one of ['float32', 'float64'], got 'float16'"),
@@ -246,7 +246,7 @@ def test_bisect_mode_keys(tmp_path):
                               max_att_tol_deg=0.5, max_chatter_omega=None, max_chatter_beta=None,
                               max_sat_omega_frac=None, max_sat_angle_frac=None)
     assert sweep.cells(sw)[0]["pass"] == sw["pass"] and sweep.cells(sw)[0]["bisect"] == sw["bisect"]
-    assert "pass: only used with mode: bisect, sensitivity or falsify (this sweep has mode: simulate)" in error(
+    assert "pass: only used with mode: bisect, sensitivity, falsify or tune (this sweep has mode: simulate)" in error(
         write(tmp_path, BASE + "pass: {settle_tol: 1}\n"))
 
 

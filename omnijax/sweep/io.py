@@ -53,13 +53,17 @@ UNITS = {
     "delay_steps_bldc": "plant steps", "delay_steps_servo": "plant steps", "xi_const_x": "g", "xi_const_y": "g",
     "xi_rand_mean_x": "g", "xi_rand_mean_y": "g", "M_d_x": "N m", "M_d_y": "N m", "M_d_z": "N m",
     "rate_servo": "rad/s", "flown_time": "s", "unreachable": "1", "at_lower_bound": "1", "margin": "1",
+    "kappa_t": "1", "kappa_r": "1", "violation": "1", "median_npcf": "1", "confidence": "1",  # mode tune
     # parameter columns (omnijax.params.Params)
     "g": "m/s^2", "m": "kg", "l": "m", "e": "m", "J": "kg m^2", "k_f": "N s^2", "k_m": "N m s^2", "J_r": "kg m^2",
 }
 # What a derived column means, stored beside its unit (field metadata "meaning").
 MEANINGS = {"margin": "the pass criterion's signed margin (bisect.PassCriterion.margin): the smallest, over the "
                       "checked columns, of (bound - value) / tolerance; >= 0 exactly where the draw passes, "
-                      "-inf for a draw that failed"}
+                      "-inf for a draw that failed",
+            "violation": "mode tune: the candidate's required margin less the margin its training draws keep "
+                         "(omnijax.tune.judge); <= 0 where the candidate is feasible",
+            "median_npcf": "mode tune: the candidate's median NPCF over its training draws (the objective)"}
 UNIT_PATTERNS = ((re.compile(r"(bldc|servo)_gain_\d+"), "1"), (re.compile(r"servo_offset_\d+"), "rad"))
 NULL_IF_INF = ("fail_time",)  # inf there means "did not happen": stored as null
 

@@ -1,5 +1,5 @@
 """The sweep file, declared once as pydantic models: ``Sweep`` (its top-level keys), its sections
-(``omnijax.settings``: sim, limits, criteria, bisect, sensitivity, falsify; ``axes``: grid and zip) and
+(``omnijax.settings``: sim, limits, criteria, bisect, sensitivity, falsify, tune; ``axes``: grid and zip) and
 the rules of its modes (``modes``). ``Sweep.model_validate(raw).normalized()`` is the normalized
 sweep; ``json_schema`` turns ``Sweep.model_json_schema()`` into the schema of ``omnijax schema``.
 """
@@ -22,6 +22,7 @@ from ..cell import (
     Section,
     SensitivitySettings,
     SimSettings,
+    TuneSettings,
     kind,
     number,
     refuse,
@@ -30,7 +31,7 @@ from .axes import Grid, Zip
 from .modes import MODES
 
 NAME_RE = re.compile(r"^[A-Za-z0-9_-]+$")
-TABLES = ("metrics", "npcf", "uif", "sensitivity", "falsify")
+TABLES = ("metrics", "npcf", "uif", "sensitivity", "falsify", "tune")
 NUMBER_OR_NULL = {"type": ["number", "null"]}
 
 
@@ -66,7 +67,7 @@ class Report(Section):
     """What ``omnijax report`` shows."""
 
     table: Annotated[str, Choice(TABLES)] = Field(None, description="default: the mode's table (metrics, uif, "
-                                                                    "sensitivity, falsify)")
+                                                                    "sensitivity, falsify, tune)")
 
 
 class Sweep(Section):
@@ -89,10 +90,11 @@ class Sweep(Section):
     sim: SimSettings = SimSettings()
     limits: LimitSettings = LimitSettings()
     criteria: CriteriaSettings = CriteriaSettings()
-    pass_: Pass = Field(None, alias="pass", description="when a run passes (bisect, sensitivity, falsify)")
+    pass_: Pass = Field(None, alias="pass", description="when a run passes (bisect, sensitivity, falsify, tune)")
     bisect: BisectSettings = Field(None, description="the gain search (mode bisect)")
     sensitivity: SensitivitySettings = Field(None, description="Sobol' indices (mode sensitivity)")
     falsify: FalsifySettings = Field(None, description="the worst-case search (mode falsify)")
+    tune: TuneSettings = Field(None, description="the robust-gain design (mode tune)")
     grid: Grid
     zip: Zip = Zip()
     output: Folder = Field(None, description="results folder inside the working directory (--out: anywhere); "

@@ -10,7 +10,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from .. import cell as core
-from ..cell import BisectSettings, FalsifySettings, SensitivitySettings, refuse
+from ..cell import BisectSettings, FalsifySettings, SensitivitySettings, TuneSettings, refuse
 
 
 @dataclass(frozen=True)
@@ -94,6 +94,29 @@ def _falsify_rules(sweep):
     sweep.chunk = max(sweep.chunk, rows)
 
 
+def _tune_rules(sweep):
+    """The search finds the gains (no kappa axis) of a controller with a robust gain; a cell's rows
+    are all its candidates' training draws and the held-out ones, in one part (set here)."""
+    for sec, axes in _axes(sweep):
+        if "kappa" in axes:
+            refuse("not used with mode: tune (the search finds kappa_t and kappa_r); set tune.kappa_o (the designed "
+                   "gain) and tune.kappa_hi instead", path=f"{sec}.kappa")
+        for i, c in enumerate(axes.get("controller", [])):
+            try:
+                core.require_robust_gain(c)
+            except ValueError as err:
+                refuse(f"mode tune: {err}", path=f"{sec}.controller[{i}]")
+    rows = sweep.tune.rows()
+    if "draws" in sweep.model_fields_set and sweep.draws != rows:
+        refuse(f"set by the tune section in mode tune: (scan_rounds + generations) x population x train + "
+               f"2 x holdout = {rows} rows per cell; remove it (got {sweep.draws!r})", path="draws")
+    sweep.draws = rows
+    if "chunk" in sweep.model_fields_set and sweep.chunk < rows:
+        refuse(f"mode tune flies a cell's search in one part: expected chunk >= {rows}, got {sweep.chunk!r}",
+               path="chunk")
+    sweep.chunk = max(sweep.chunk, rows)
+
+
 def _pass() -> dict:
     return core.pass_criterion(None)
 
@@ -101,5 +124,6 @@ def _pass() -> dict:
 MODES = {"simulate": Mode(),
          "bisect": Mode({"pass": _pass, "bisect": BisectSettings}, "uif", _bisect_rules, kappa=False),
          "sensitivity": Mode({"pass": _pass, "sensitivity": SensitivitySettings}, "sensitivity", _sensitivity_rules),
-         "falsify": Mode({"pass": _pass, "falsify": FalsifySettings}, "falsify", _falsify_rules)}
+         "falsify": Mode({"pass": _pass, "falsify": FalsifySettings}, "falsify", _falsify_rules),
+         "tune": Mode({"pass": _pass, "tune": TuneSettings}, "tune", _tune_rules, kappa=False)}
 assert tuple(MODES) == core.MODES, "a mode is named in omnijax.settings.MODES and has its entry here"
