@@ -272,7 +272,7 @@ def test_schema_checks_the_shipped_sweeps(capsys):
     for path in sorted((ROOT / "sweeps").glob("*.yaml")):
         raw = yaml.safe_load(path.read_text())
         errors = [e.message for e in validator.iter_errors(raw) if not e.absolute_path or e.absolute_path[0] not in
-                  ("pass", "bisect", "sensitivity", "falsify", "tune")]  # sections of the search modes: checked by omnijax validate
+                  ("pass", "bisect", "sensitivity")]  # sections of the search modes: checked by omnijax validate
         assert not errors, f"{path.name}: {errors}"
     bad = list(validator.iter_errors({"name": "x", "grid": {"config": ["hedrall"]}, "colour": 1}))
     assert len(bad) == 2
