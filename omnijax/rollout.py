@@ -153,7 +153,12 @@ class CellInputs(NamedTuple):
 INITIAL_STATES = ("reference", "rest")
 BLOCK_STEPS = 250  # control steps per block of the time loop: a decided draw stops at most this late
 DECIDE_MARGIN = 1e-5  # relative: a lower bound must exceed its upper bound by this much (round-off of the two paths)
-COMPACT_MIN_BATCH = 32  # rollout_batch compacts batches of at least this many draws per device
+# rollout_batch compacts batches of at least this many draws per device. Each window is one more copy
+# of the block loop to compile: measured (benchmarks/lab/compaction.py, 15 s flights, 2-core EPYC,
+# 2026-12-24), the two windows cost 6 s of compile at 32 lanes per device, 7.5 s at 64 and 8 s at
+# 128, and save 0.06-0.10, 0.06-0.12 and 0.11-0.18 s per call: below 128 lanes they pay only after
+# 60-120 calls of the program, so small sweeps (quick.yaml's 32 lanes) and tests fly one copy.
+COMPACT_MIN_BATCH = 128
 
 
 def numbers(sim: Sim, cell: CellInputs) -> Span:

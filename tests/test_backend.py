@@ -41,7 +41,8 @@ def test_the_choice_is_made_at_trace_time():
     assert cpu.count("stablehlo.case") == 1 and "stablehlo.sine" not in cpu
     assert "stablehlo.case" not in cuda and cuda.count("stablehlo.sine") == 1
     with backend.target("cpu"):
-        assert rollout.compaction_windows(64) == (32, 16)
+        B = rollout.COMPACT_MIN_BATCH
+        assert rollout.compaction_windows(2 * B) == (B, B // 2)
         assert rollout.compaction_windows(rollout.COMPACT_MIN_BATCH - 1) == ()
     with backend.target("gpu"):
         assert rollout.compaction_windows(1 << 20) == ()

@@ -28,17 +28,33 @@ def _axes(sweep):
     return [("grid", sweep.grid.values()), ("zip", sweep.zip.values())]
 
 
-def _bisect_rules(sweep):
-    """The search finds kappa; its controllers have a robust gain; a cell's draws are in one part."""
+def _gain_search(sweep, mode: str, finds: str):
+    """A search for the gain: no kappa axis (the search finds it), controllers with a robust gain."""
     for sec, axes in _axes(sweep):
         if "kappa" in axes:
-            refuse("not used with mode: bisect (the search finds kappa); set bisect.kappa_o (the designed gain) "
-                   "and bisect.kappa_hi instead", path=f"{sec}.kappa")
+            refuse(f"not used with mode: {mode} (the search finds {finds}); set {mode}.kappa_o (the designed gain) "
+                   f"and {mode}.kappa_hi instead", path=f"{sec}.kappa")
         for i, c in enumerate(axes.get("controller", [])):
             try:
                 core.require_robust_gain(c)
             except ValueError as err:
-                refuse(f"mode bisect: {err}", path=f"{sec}.controller[{i}]")
+                refuse(f"mode {mode}: {err}", path=f"{sec}.controller[{i}]")
+
+
+def _one_part(sweep, mode: str, rows: int, why: str):
+    """A cell's rows, set by the mode's section (``why``: how), flown in one part."""
+    if "draws" in sweep.model_fields_set and sweep.draws != rows:
+        refuse(f"set by {why} in mode {mode}: {rows} rows per cell; remove it (got {sweep.draws!r})", path="draws")
+    sweep.draws = rows
+    if "chunk" in sweep.model_fields_set and sweep.chunk < rows:
+        refuse(f"mode {mode} flies a cell's search in one part: expected chunk >= {rows}, got {sweep.chunk!r}",
+               path="chunk")
+    sweep.chunk = max(sweep.chunk, rows)
+
+
+def _bisect_rules(sweep):
+    """The search finds kappa; its controllers have a robust gain; a cell's draws are in one part."""
+    _gain_search(sweep, "bisect", "kappa")
     if sweep.chunk < sweep.draws:
         refuse(f"mode bisect needs every draw of a cell in one part (the certificate and the held-out check are "
                f"statements about all of them): expected chunk >= draws = {sweep.draws}, got {sweep.chunk}",
@@ -83,38 +99,15 @@ def _falsify_rules(sweep):
     if f.budget % f.population:
         refuse(f"expected a multiple of falsify.population = {f.population} (one generation per runner call), "
                f"got {f.budget!r}", path="falsify.budget")
-    rows = f.monte_carlo + f.budget
-    if "draws" in sweep.model_fields_set and sweep.draws != rows:
-        refuse(f"set by falsify.monte_carlo + falsify.budget in mode falsify: {rows} rows per cell; remove it "
-               f"(got {sweep.draws!r})", path="draws")
-    sweep.draws = rows
-    if "chunk" in sweep.model_fields_set and sweep.chunk < rows:
-        refuse(f"mode falsify flies a cell's search in one part: expected chunk >= {rows}, got {sweep.chunk!r}",
-               path="chunk")
-    sweep.chunk = max(sweep.chunk, rows)
+    _one_part(sweep, "falsify", f.monte_carlo + f.budget, "falsify.monte_carlo + falsify.budget")
 
 
 def _tune_rules(sweep):
     """The search finds the gains (no kappa axis) of a controller with a robust gain; a cell's rows
     are all its candidates' training draws and the held-out ones, in one part (set here)."""
-    for sec, axes in _axes(sweep):
-        if "kappa" in axes:
-            refuse("not used with mode: tune (the search finds kappa_t and kappa_r); set tune.kappa_o (the designed "
-                   "gain) and tune.kappa_hi instead", path=f"{sec}.kappa")
-        for i, c in enumerate(axes.get("controller", [])):
-            try:
-                core.require_robust_gain(c)
-            except ValueError as err:
-                refuse(f"mode tune: {err}", path=f"{sec}.controller[{i}]")
-    rows = sweep.tune.rows()
-    if "draws" in sweep.model_fields_set and sweep.draws != rows:
-        refuse(f"set by the tune section in mode tune: (scan_rounds + generations) x population x train + "
-               f"2 x holdout = {rows} rows per cell; remove it (got {sweep.draws!r})", path="draws")
-    sweep.draws = rows
-    if "chunk" in sweep.model_fields_set and sweep.chunk < rows:
-        refuse(f"mode tune flies a cell's search in one part: expected chunk >= {rows}, got {sweep.chunk!r}",
-               path="chunk")
-    sweep.chunk = max(sweep.chunk, rows)
+    _gain_search(sweep, "tune", "kappa_t and kappa_r")
+    _one_part(sweep, "tune", sweep.tune.rows(), "the tune section, (scan_rounds + generations) x population x train "
+              "+ 2 x holdout,")
 
 
 def _pass() -> dict:
