@@ -157,7 +157,7 @@ DECIDE_MARGIN = 1e-5  # relative: a lower bound must exceed its upper bound by t
 # of the block loop to compile: measured (benchmarks/lab/compaction.py, 15 s flights, 2-core EPYC,
 # 2026-12-24), the two windows cost 6 s of compile at 32 lanes per device, 7.5 s at 64 and 8 s at
 # 128, and save 0.06-0.10, 0.06-0.12 and 0.11-0.18 s per call: below 128 lanes they pay only after
-# 60-120 calls of the program, so small sweeps (quick.yaml's 32 lanes) and tests fly one copy.
+# 60-120 calls of the program, so small calls (a falsify generation of 64 draws, most tests) fly one copy.
 COMPACT_MIN_BATCH = 128
 
 

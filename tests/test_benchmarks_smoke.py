@@ -78,13 +78,13 @@ def test_core_bench_tiny(tmp_path):
 
 
 def test_compaction_bench_tiny(tmp_path):
-    """lab/compaction.py end to end: one chunk of 64 rows (compacted per device), a short flight."""
+    """lab/compaction.py end to end: one chunk of 256 rows (128 per device: compacted), a short flight."""
     out = tmp_path / "compaction.json"
-    subprocess.run([sys.executable, str(BENCH / "lab" / "compaction.py"), "--config", "hedral", "--rows", "64",
-                    "--real", "64,4", "--duration", "0.6", "--repeats", "1", "--json", str(out)], check=True,
+    subprocess.run([sys.executable, str(BENCH / "lab" / "compaction.py"), "--config", "hedral", "--rows", "256",
+                    "--real", "256,4", "--duration", "0.6", "--repeats", "1", "--json", str(out)], check=True,
                    cwd=tmp_path, timeout=600, capture_output=True)
     recs = json.loads(out.read_text())
-    assert [(r["rows"], r["real"]) for r in recs] == [(64, 64), (64, 4)]
+    assert [(r["rows"], r["real"]) for r in recs] == [(256, 256), (256, 4)]
     assert all(r["wall_s"] > 0 and r["first_call_s"] > 0 for r in recs)
 
 
