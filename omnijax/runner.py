@@ -12,7 +12,6 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, PartitionSpec as P
 
@@ -124,8 +123,10 @@ def run_draws(sim: Sim, cell: CellInputs, seed: int, draws, kappa=D.KAPPA, chunk
         pad = size - len(draws[start:start + size])
         idx, kap, qs = (_padded(a, start, size)[order] for a in (draws, kappas, quantiles))
         bs = _padded(bounds, start, size, fill=STOP)[order]  # padding rows stop before their first block
-        out = fn(cell, jnp.asarray(kap, f), jnp.asarray(idx, jnp.uint32), jnp.uint32(seed), jnp.asarray(qs, f),
-                 jnp.asarray(bs, f))
+        # host arrays: jit deals their rows to the devices directly (a device array is sliced by a program of its own)
+        h = np.dtype(f)
+        out = fn(cell, np.asarray(kap, h), np.asarray(idx, np.uint32), np.uint32(seed), np.asarray(qs, h),
+                 np.asarray(bs, h))
         out = jax.tree.map(lambda a, n=size - pad: np.asarray(a)[back][:n], out)
         parts.append(out)
         if on_chunk is not None:
@@ -143,9 +144,9 @@ def warm(sim: Sim, cell: CellInputs, chunk: int, devices=None, vector: bool = Fa
     ``vector``: the calls' kappa is [kappa_t, kappa_r]."""
     devices = local_devices() if devices is None else tuple(devices)
     size = -(-chunk // len(devices)) * len(devices)
-    f = cell.nominal.m.dtype
+    f = np.dtype(cell.nominal.m.dtype)
     C, K = len(DECIDABLE), len(perturbations.NAMES)
-    kap = jnp.ones((size, 2) if vector else size, f)
+    kap = np.ones((size, 2) if vector else size, f)
     jax.block_until_ready(_chunk_fn(sim, devices)(with_span(sim._replace(n_steps=0), cell), kap,
-                                                  jnp.zeros(size, jnp.uint32), jnp.uint32(0),
-                                                  jnp.full((size, K), jnp.nan, f), jnp.full((size, C), jnp.inf, f)))
+                                                  np.zeros(size, np.uint32), np.uint32(0),
+                                                  np.full((size, K), np.nan, f), np.full((size, C), np.inf, f)))
