@@ -1,6 +1,6 @@
 """Robust gains (mode tune): the SMC's translational and rotational gain scales [kappa_t, kappa_r]
-(k = diag(kappa_t I_3, kappa_r I_3) k_base, ``rollout.gain_scale``) of least median NPCF (eq. NPCF)
-subject to a pass fraction >= 1 - epsilon on a training batch, certified on a held-out batch.
+(k = diag(kappa_t I_3, kappa_r I_3) k_base, ``rollout.gain_scale``) of least NPCF (eq. NPCF) subject
+to a pass fraction >= 1 - epsilon on a training batch, certified on a held-out batch.
 
 Every candidate flies the same training draws 0..train-1 (common random numbers: candidates are
 compared on the same plants), judged against mode bisect's baseline, the nominal plant flown at
@@ -15,11 +15,15 @@ floor(epsilon train) of its training draws keep less than ``margin`` of their ma
    batch: the paper's UIF, max(k_n) / k_o, at the scan's resolution.
 2. CMA-ES (``falsify.minimise``) over (log kappa_t, log kappa_r) in the box [kappa_o, kappa_hi]^2,
    started at the scalar gain, one runner call of ``population`` candidates per generation; the
-   fitness is the median NPCF where feasible and, where not, above every feasible value by the
-   violation (Deb's rule: CMA-ES reads only ranks). A scan that ends early leaves its calls to it.
-3. The tuned gains are the feasible candidate of least median NPCF among all flown, the scalar
-   gain included; the tuned and the scalar gains fly the held-out draws train..train+holdout-1, and
-   each gets the one-sided Clopper-Pearson lower bound at ``confidence`` of its pass fraction.
+   fitness is the candidate's NPCF change per plant against the scalar gain (``cost``: the median
+   over the training draws of npcf / npcf_scalar - 1) where feasible and, where not, above every
+   feasible value by the violation (Deb's rule: CMA-ES reads only ranks). A scan that ends early
+   leaves its calls to it. Per plant, not the median over plants: the plants' NPCF spreads by a few
+   per cent and the gains move it by 1e-5 to 1e-3, so which plant is the median would decide.
+3. The tuned gains are the feasible candidate of least change among all flown, the scalar gain
+   (change 0) included and preferred among equals (float32 NPCF moves in steps of 1e-7); the
+   tuned and the scalar gains fly the held-out draws train..train+holdout-1, and each gets the
+   one-sided Clopper-Pearson lower bound at ``confidence`` of its pass fraction.
 
 Derivative-free on purpose: the margin jumps where the settling term does (docs/searches.md) and the
 constraint is an order statistic of it, so forward-mode derivatives through the rollout would not
@@ -46,21 +50,26 @@ def lower_bound(k: int, n: int, confidence: float) -> float:
     return clopper_pearson(k, n, level=2.0 * confidence - 1.0)[0]
 
 
-def judge(margins: np.ndarray, npcf: np.ndarray, epsilon: float, margin: float):
-    """(feasible, violation, cost) per candidate from its training draws' margins and NPCF, both
-    (candidates, train): violation = margin - the (floor(epsilon train) + 1)-th smallest margin
-    (feasible where <= 0), cost = the median NPCF of the draws (inf where none is finite)."""
+def judge(margins: np.ndarray, epsilon: float, margin: float):
+    """(feasible, violation) per candidate from its training draws' margins (candidates, train):
+    violation = margin - the (floor(epsilon train) + 1)-th smallest margin, feasible where <= 0."""
     k = int(math.floor(epsilon * margins.shape[1]))
-    order = np.sort(np.nan_to_num(margins, nan=-np.inf), axis=1)[:, k]
-    violation = margin - order
-    finite = np.isfinite(npcf)
-    cost = np.array([np.median(row[f]) if f.any() else np.inf for row, f in zip(npcf, finite)])
-    return violation <= 0, violation, cost
+    violation = margin - np.sort(np.nan_to_num(margins, nan=-np.inf), axis=1)[:, k]
+    return violation <= 0, violation
 
 
-def fitness(feasible, violation, cost) -> np.ndarray:
-    """The value CMA-ES minimises (module docstring, 2): cost where feasible, else 1e6 + violation."""
-    return np.where(feasible, cost, 1e6 + np.minimum(violation, 1e6))
+def cost(npcf: np.ndarray, ref: np.ndarray | None = None) -> np.ndarray:
+    """Per candidate, from its training draws' NPCF (candidates, train): the median NPCF, or with
+    ``ref`` (train,), the scalar gain's NPCF of the same draws, the median over the draws of the
+    relative change npcf / ref - 1 (the same plant at both gains); inf where no draw is finite."""
+    rel = npcf if ref is None else npcf / ref - 1.0
+    return np.array([np.median(r[np.isfinite(r)]) if np.isfinite(r).any() else np.inf for r in rel])
+
+
+def fitness(feasible, violation, value) -> np.ndarray:
+    """The value CMA-ES minimises (module docstring, 2): ``value`` (a ``cost``) where feasible, else
+    1e6 + violation."""
+    return np.where(feasible, value, 1e6 + np.minimum(violation, 1e6))
 
 
 def scan_points(lo: float, hi: float, n: int, first: bool) -> np.ndarray:
@@ -86,7 +95,9 @@ def run_rows(cell, sim, inputs, seed: int, draws, crit, batch: int, devices=None
     size = pop * n_train
     base = bisect.baseline(sim, inputs, seed, lo, "vector", size, devices)
     flown = []  # one dict per call: its rows
-    cands = []  # (kappa_t, kappa_r, feasible, violation, cost) of every candidate flown
+    cands = []  # (kappa_t, kappa_r, feasible, violation) of every candidate flown
+    npcfs = []  # (train,) NPCF of every candidate's training draws
+    ref = None  # the scalar gain's, once the scan has found it
 
     def fly(kappas: np.ndarray, phase: str, generation: int) -> np.ndarray:
         """Fly the training draws at each of kappas (m, 2); returns the candidates' fitness."""
@@ -95,17 +106,18 @@ def run_rows(cell, sim, inputs, seed: int, draws, crit, batch: int, devices=None
         res = runner.run_draws(sim, inputs, seed, np.tile(np.arange(n_train), m), kappa=kap, chunk=size,
                                devices=devices)
         res["margin"] = crit.margin(res, base)
-        feas, viol, cost = judge(res["margin"].reshape(m, n_train), np.asarray(res["npcf"], float).reshape(m, n_train),
-                                 float(o.epsilon), float(o.margin))
+        feas, viol = judge(res["margin"].reshape(m, n_train), float(o.epsilon), float(o.margin))
+        npcf = np.asarray(res["npcf"], float).reshape(m, n_train)
         first = len(cands)
-        cands.extend(zip(kappas[:, 0], kappas[:, 1], feas, viol, cost))
+        cands.extend(zip(kappas[:, 0], kappas[:, 1], feas, viol))
+        npcfs.extend(npcf)
         res.update(key_draw=res.pop("draw"), phase=np.full(m * n_train, phase),
                    generation=np.full(m * n_train, generation),
                    candidate=np.repeat(first + np.arange(m), n_train),
                    feasible=np.repeat(feas, n_train), violation=np.repeat(viol, n_train),
-                   median_npcf=np.repeat(cost, n_train))
+                   median_npcf=np.repeat(cost(npcf), n_train))
         flown.append(res)
-        return fitness(feas, viol, cost)
+        return fitness(feas, viol, cost(npcf, ref))
 
     # 1. the scalar gain: scans of the diagonal, each inside the bracket the last one left
     scalar, a, b, used = None, lo, hi, 0
@@ -117,7 +129,8 @@ def run_rows(cell, sim, inputs, seed: int, draws, crit, batch: int, devices=None
         if used == 1 and not feas.any():
             break  # unreachable on the diagonal
         j = int(np.argmax(feas)) if feas.any() else pop
-        scalar = float(pts[j]) if j < pop else scalar
+        if j < pop:
+            scalar, ref = float(pts[j]), npcfs[len(npcfs) - pop + j]
         if used == 1 and j == 0:
             break  # kappa_o itself passes: nothing below it to resolve
         a = float(pts[j - 1]) if j > 0 else a
@@ -132,8 +145,10 @@ def run_rows(cell, sim, inputs, seed: int, draws, crit, batch: int, devices=None
         minimise(lambda U, start: fly(to_kappa(U), "search", next(counter)), 2, gens * pop, pop, float(o.sigma0),
                  seed, x0=x0)
     # 3. the tuned gains, and both gains on the held-out draws
-    kt, kr, feas, viol, cost = (np.array(c) for c in zip(*cands))
-    best = int(np.argmin(fitness(feas, viol, cost)))
+    kt, kr, feas, viol = (np.array(c) for c in zip(*cands))
+    change = cost(np.array(npcfs), ref)  # per plant against the scalar gain (without one: the median)
+    is_scalar = (kt == kr) & (kt == (np.nan if scalar is None else scalar))
+    best = int(np.lexsort((~is_scalar, fitness(feas, viol, change)))[0])  # of equals, the scalar gain
     tuned = (float(kt[best]), float(kr[best]))
     pair = (scalar, scalar) if scalar is not None else (hi, hi)
     hold = n_train + np.arange(n_hold)
@@ -145,6 +160,8 @@ def run_rows(cell, sim, inputs, seed: int, draws, crit, batch: int, devices=None
                violation=np.full(2 * n_hold, np.nan), median_npcf=np.full(2 * n_hold, np.nan))
     flown.append(res)
     rows = {k: np.concatenate([np.asarray(r[k]) for r in flown]) for k in flown[0]}
+    rows["npcf_change"] = np.concatenate([np.repeat(change if ref is not None else np.full(len(cands), np.nan),
+                                                    n_train), np.full(2 * n_hold, np.nan)])
     choice = np.full(total, "", dtype=object)
     choice[np.nonzero(rows["candidate"] == best)[0]] = "tuned"
     if scalar is not None:
@@ -162,8 +179,8 @@ def run_rows(cell, sim, inputs, seed: int, draws, crit, batch: int, devices=None
 def tune_table(df: pd.DataFrame) -> tuple[pd.DataFrame, str]:
     """Per cell: the tuned [kappa_t, kappa_r] and the scalar gain, their median NPCF and pass counts
     on the held-out draws with the certified (lower-bound) pass fractions, the ratio of the medians,
-    and the median over the held-out draws of the tuned less the scalar NPCF of each (relative to
-    the scalar's median: both fly the same plants, so this difference is the gains' alone)."""
+    and ``npcf_change``, the median over the held-out draws of the tuned gains' relative NPCF change
+    (``cost``: both fly the same plants, so this change is the gains' alone)."""
     labels = [c for c in (df.attrs.get("labels") or ["cell_id"]) if c in df.columns]
     out = []
     for _, h in df.groupby(labels or ["cell_id"], sort=False, dropna=False, observed=True):
@@ -179,7 +196,7 @@ def tune_table(df: pd.DataFrame) -> tuple[pd.DataFrame, str]:
                         f"pass_{name}": k, f"certified_{name}": lower_bound(k, n, conf)})
         pair = [hold[hold["choice"] == name].sort_values("key_draw")["npcf"].to_numpy(float)
                 for name in ("tuned", "scalar")]
-        row["npcf_paired"] = float(np.median(pair[0] - pair[1]) / row["npcf_scalar"])
+        row["npcf_change"] = float(cost(pair[0][None], pair[1])[0])
         row.update(holdout=len(hold) // 2, candidates=int(train["candidate"].nunique()),
                    feasible_candidates=int(train.groupby("candidate")["feasible"].first().sum()),
                    npcf_ratio=row["npcf_tuned"] / row["npcf_scalar"])
@@ -191,8 +208,8 @@ def tune_table(df: pd.DataFrame) -> tuple[pd.DataFrame, str]:
         f"held-out draws pass (certified >= {r['certified_tuned']:.4f} at {r['confidence']:.0%}); the scalar gain "
         f"kappa = {r['kappa_t_scalar']:.4g}" + ("" if r["feasible_scalar"] else " (none feasible: the box's top)")
         + f": NPCF {r['npcf_scalar']:.7g}, {r['pass_scalar']}/{r['holdout']} (>= {r['certified_scalar']:.4f}); "
-        f"the tuned gains' median NPCF {100 * (r['npcf_ratio'] - 1):+.4f} % of the scalar's, the median of the "
-        f"draws' differences {100 * r['npcf_paired']:+.4f} %"
+        f"the tuned gains' median NPCF {100 * (r['npcf_ratio'] - 1):+.4f} % of the scalar's, per plant "
+        f"{100 * r['npcf_change']:+.4f} % (median)"
         for _, r in table.iterrows())
     return table, text
 
@@ -212,13 +229,11 @@ def tune_figure(df: pd.DataFrame, path) -> None:
         train = h[h["phase"] != "holdout"]
         c = train.groupby("candidate").first()
         ok = c["feasible"].to_numpy(bool)
-        ref = train[train["choice"] == "scalar"]["median_npcf"]
-        ref = float(ref.iloc[0]) if len(ref) else float(c["median_npcf"][ok].min()) if ok.any() else 1.0
         ax.scatter(c["kappa_t"][~ok], c["kappa_r"][~ok], marker="x", c="0.6", s=18, label="infeasible")
-        sc = ax.scatter(c["kappa_t"][ok], c["kappa_r"][ok], c=100 * (c["median_npcf"][ok] / ref - 1), cmap="viridis",
-                        s=22, label="feasible (colour: median NPCF)")
+        sc = ax.scatter(c["kappa_t"][ok], c["kappa_r"][ok], c=100 * c["npcf_change"][ok], cmap="viridis", s=22,
+                        label="feasible (colour: NPCF change)")
         if ok.any():
-            fig.colorbar(sc, ax=ax, label="median NPCF (training) vs the scalar gain's, %")
+            fig.colorbar(sc, ax=ax, label="NPCF change per training plant vs the scalar gain, median, %")
         hold = h[h["phase"] == "holdout"]
         for name, marker in (("scalar", "D"), ("tuned", "*")):
             g = hold[hold["choice"] == name]

@@ -54,8 +54,9 @@ def test_every_candidate_is_judged_by_its_margins(folders):
     assert (train["feasible"] == (train["margin"] >= 0)).all()
     scan = train[train["phase"] == "scalar"]
     assert (scan["kappa_t"] == scan["kappa_r"]).all() and set(train["phase"]) == {"scalar", "search"}
-    tuned = train[train["choice"] == "tuned"]
-    assert tuned["median_npcf"].iloc[0] == train[train["feasible"]]["median_npcf"].min()
+    tuned, scalar = train[train["choice"] == "tuned"], train[train["choice"] == "scalar"]
+    assert tuned["npcf_change"].iloc[0] == train[train["feasible"]]["npcf_change"].min() <= 0
+    assert (scalar if len(scalar) else tuned)["npcf_change"].iloc[0] == 0  # the scalar gain against itself
 
 
 def test_a_tune_row_replays(folders):
@@ -68,20 +69,26 @@ def test_a_tune_row_replays(folders):
 
 def test_judge_counts_the_draws_below_the_margin():
     """Feasible exactly where at most floor(epsilon n) draws keep less than the margin (NaN: fails),
-    against a count written apart; the cost is the median of the finite NPCF."""
+    against a count written apart; the cost is the median of the finite NPCF, or of the finite
+    relative changes against a reference batch (the same plants at the scalar gain)."""
     rng = np.random.default_rng(3)
     for _ in range(200):
         n = int(rng.integers(1, 40))
         m = rng.normal(0.3, 0.5, (5, n))
         m[rng.random((5, n)) < 0.05] = np.nan
         m[rng.random((5, n)) < 0.05] = -np.inf
-        npcf = rng.random((5, n))
         eps, delta = float(rng.choice([0.0, 0.05, 0.2])), float(rng.choice([0.0, 0.1]))
-        feas, viol, cost = tune.judge(m, npcf, eps, delta)
+        feas, viol = tune.judge(m, eps, delta)
         below = np.sum(~(m >= delta), axis=1)
         assert np.array_equal(feas, below <= math.floor(eps * n))
         assert np.array_equal(feas, viol <= 0)
-        np.testing.assert_allclose(cost, np.median(npcf, axis=1))
+    npcf = rng.random((5, 9)) + 1.0
+    ref = rng.random(9) + 1.0
+    np.testing.assert_allclose(tune.cost(npcf), np.median(npcf, axis=1))
+    npcf[0, 3] = np.nan
+    change = [np.median([npcf[i, j] / ref[j] - 1 for j in range(9) if not np.isnan(npcf[i, j])]) for i in range(5)]
+    np.testing.assert_allclose(tune.cost(npcf, ref), change)
+    assert tune.cost(np.full((1, 3), np.nan))[0] == np.inf
 
 
 def test_the_certified_fraction_is_clopper_pearsons_lower_bound():
