@@ -42,8 +42,6 @@ from . import runner
 from .falsify import minimise
 from .stats import clopper_pearson
 
-PHASES = ("scalar", "search", "holdout")
-
 
 def lower_bound(k: int, n: int, confidence: float) -> float:
     """One-sided Clopper-Pearson lower bound at ``confidence`` of a pass fraction k / n."""
@@ -165,8 +163,8 @@ def run_rows(cell, sim, inputs, seed: int, draws, crit, batch: int, devices=None
     choice = np.full(total, "", dtype=object)
     choice[np.nonzero(rows["candidate"] == best)[0]] = "tuned"
     if scalar is not None:
-        on_diag = [i for i, c in enumerate(cands) if c[0] == scalar and c[1] == scalar]
-        choice[np.nonzero(rows["candidate"] == on_diag[0])[0]] = "scalar" if on_diag[0] != best else "tuned"
+        first = int(np.nonzero(is_scalar)[0][0])
+        choice[np.nonzero(rows["candidate"] == first)[0]] = "scalar" if first != best else "tuned"
     choice[total - 2 * n_hold:] = np.repeat(["tuned", "scalar"], n_hold)
     rows["choice"] = choice.astype(str)
     rows["draw"] = np.arange(total)
