@@ -276,12 +276,12 @@ def replay(folder, cell_id: str, draw: int, overrides: dict | None = None) -> Re
         for k, v in row.items():
             if k.startswith("q_") and k[2:] in INDEX and v is not None and np.isfinite(v):
                 quantiles[INDEX[k[2:]]] = v
-        pop = int(cell["falsify"]["population"])
+        call = int(cell["falsify"]["population"])  # draws per runner call of the search
         cell = {k2: v for k2, v in cell.items() if k2 not in ("falsify", "pass")}
         cell["mode"] = "simulate"
     elif mode == "tune":  # its key at its [kappa_t, kappa_r], in the shape of the tune's calls
         kappa = (float(row["kappa_t"]), float(row["kappa_r"]))
-        pop = int(cell["tune"]["population"]) * int(cell["tune"]["train"])
+        call = int(cell["tune"]["population"]) * int(cell["tune"]["train"])
         cell = {k2: v for k2, v in cell.items() if k2 not in ("tune", "pass")}
         cell["mode"] = "simulate"
     elif mode != "simulate":  # a search row: fly it at its kappa*
@@ -303,7 +303,7 @@ def replay(folder, cell_id: str, draw: int, overrides: dict | None = None) -> Re
         n_dev = jax.local_device_count()
         notes.append(f"the part does not record its device count; assumed {n_dev}")
     if quantiles is not None or kappa is not None:  # every lane of one device flies the row's draw
-        lanes, lane = np.full(-(-pop // n_dev), int(row["key_draw"])), 0
+        lanes, lane = np.full(-(-call // n_dev), int(row["key_draw"])), 0
     else:
         lanes, lane = _lanes(cell, draw, start, stop, batch, n_dev)
     have = jax.local_device_count()
