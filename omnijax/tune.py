@@ -176,7 +176,8 @@ def run_rows(cell, sim, inputs, seed: int, draws, crit, batch: int, devices=None
 
 def tune_table(df: pd.DataFrame) -> tuple[pd.DataFrame, str]:
     """Per cell: the tuned [kappa_t, kappa_r] and the scalar gain, their median NPCF and pass counts
-    on the held-out draws with the certified (lower-bound) pass fractions, the ratio of the medians,
+    on the held-out draws with the certified (lower-bound) pass fractions, the least kappa_t and
+    kappa_r of a feasible candidate (which gain binds), the ratio of the medians,
     and ``npcf_change``, the median over the held-out draws of the tuned gains' relative NPCF change
     (``cost``: both fly the same plants, so this change is the gains' alone)."""
     labels = [c for c in (df.attrs.get("labels") or ["cell_id"]) if c in df.columns]
@@ -195,8 +196,11 @@ def tune_table(df: pd.DataFrame) -> tuple[pd.DataFrame, str]:
         pair = [hold[hold["choice"] == name].sort_values("key_draw")["npcf"].to_numpy(float)
                 for name in ("tuned", "scalar")]
         row["npcf_change"] = float(cost(pair[0][None], pair[1])[0])
-        row.update(holdout=len(hold) // 2, candidates=int(train["candidate"].nunique()),
-                   feasible_candidates=int(train.groupby("candidate")["feasible"].first().sum()),
+        c = train.groupby("candidate").first()
+        ok = c[c["feasible"]]
+        row.update(holdout=len(hold) // 2, candidates=len(c), feasible_candidates=len(ok),
+                   kappa_t_least=float(ok["kappa_t"].min()) if len(ok) else math.nan,  # the least of each that passed
+                   kappa_r_least=float(ok["kappa_r"].min()) if len(ok) else math.nan,
                    npcf_ratio=row["npcf_tuned"] / row["npcf_scalar"])
         out.append(row)
     table = pd.DataFrame(out)
@@ -205,7 +209,8 @@ def tune_table(df: pd.DataFrame) -> tuple[pd.DataFrame, str]:
         f"kappa_r = {r['kappa_r_tuned']:.4g}: median NPCF {r['npcf_tuned']:.7g}, {r['pass_tuned']}/{r['holdout']} "
         f"held-out draws pass (certified >= {r['certified_tuned']:.4f} at {r['confidence']:.0%}); the scalar gain "
         f"kappa = {r['kappa_t_scalar']:.4g}" + ("" if r["feasible_scalar"] else " (none feasible: the box's top)")
-        + f": NPCF {r['npcf_scalar']:.7g}, {r['pass_scalar']}/{r['holdout']} (>= {r['certified_scalar']:.4f}); "
+        + f": NPCF {r['npcf_scalar']:.7g}, {r['pass_scalar']}/{r['holdout']} (>= {r['certified_scalar']:.4f}); the "
+        f"least gains of a feasible candidate: kappa_t {r['kappa_t_least']:.4g}, kappa_r {r['kappa_r_least']:.4g}; "
         f"the tuned gains' median NPCF {100 * (r['npcf_ratio'] - 1):+.4f} % of the scalar's, per plant "
         f"{100 * r['npcf_change']:+.4f} % (median)"
         for _, r in table.iterrows())

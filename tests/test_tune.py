@@ -42,6 +42,7 @@ def test_the_scalar_gain_is_the_uif_kappa_star(folders):
     assert r["feasible_tuned"] and r["feasible_scalar"]
     assert r["pass_tuned"] == r["pass_scalar"] == TUNE["holdout"]
     assert r["npcf_tuned"] <= r["npcf_scalar"]
+    assert r["kappa_t_least"] <= r["kappa_t_tuned"] and r["kappa_r_least"] <= r["kappa_r_tuned"]
 
 
 def test_every_candidate_is_judged_by_its_margins(folders):
