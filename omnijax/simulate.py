@@ -225,24 +225,22 @@ def _batched(cell: dict, lanes, lane: int, record: bool, n_dev: int, quantiles=N
     magnitudes (a falsify row; None: random); ``kappa`` [kappa_t, kappa_r] every lane's gain
     scales (a tune row; None: the cell's kappa). Returns Result, or (metrics, sampled)."""
     import jax
-    import jax.numpy as jnp
 
     from . import engine, metrics, perturbations, runner
 
     with _scope(cell):
         sim, inputs = engine.build(cell)
         sim = sim._replace(record=record)
-        f = inputs.nominal.m.dtype
+        f = np.dtype(inputs.nominal.m.dtype)  # host arrays, as runner.run_draws passes them
         idx = np.tile(np.asarray(lanes), n_dev)
         n = len(idx)
         fn = runner._chunk_fn(sim, tuple(jax.local_devices()[:n_dev]))
-        quantiles = jnp.asarray(np.broadcast_to(np.full(len(perturbations.NAMES), np.nan) if quantiles is None
-                                                else quantiles, (n, len(perturbations.NAMES))), f)
-        kap = (jnp.full((n,), float(cell.get("kappa", D.KAPPA)), f) if kappa is None
-               else jnp.asarray(np.broadcast_to(np.asarray(kappa, float), (n, 2)), f))
-        res = fn(inputs, kap, jnp.asarray(idx, jnp.uint32),
-                 jnp.uint32(int(cell.get("seed", D.SEED))), quantiles,
-                 jnp.full((n, len(metrics.DECIDABLE)), jnp.inf, f))
+        quantiles = np.broadcast_to(np.full(len(perturbations.NAMES), np.nan) if quantiles is None else quantiles,
+                                    (n, len(perturbations.NAMES))).astype(f)
+        kap = (np.full((n,), float(cell.get("kappa", D.KAPPA)), f) if kappa is None
+               else np.broadcast_to(np.asarray(kappa, float), (n, 2)).astype(f))
+        res = fn(inputs, kap, np.asarray(idx, np.uint32), np.uint32(int(cell.get("seed", D.SEED))), quantiles,
+                 np.full((n, len(metrics.DECIDABLE)), np.inf, f))
     if record:
         return _result(*res, sim.cfg.input_names, lane=lane, attitude=sim.attitude)
     conv = lambda d: {k: np.asarray(v)[lane].item() for k, v in d.items()}  # noqa: E731
