@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import fusion, turbulence
+from . import fusion, threefry, turbulence
 from .actuators import ActuatorParams
 from .params import Params
 
@@ -405,17 +405,39 @@ SHORT = tuple(n for n in BUILT_IN if n != "random_disturbance")
 """The built-in kinds of at most a few values per draw, drawn together by ``_short``."""
 
 
-def _short(ps: PerturbationSet, key, q, length: int) -> dict:
-    """{kind: (magnitude, sign)}, each (length,), of every ``SHORT`` kind at once, by one vmap of
-    ``_draw`` over the kinds. A kind's first n elements are its draw of n values (``_draw``), so
-    these are the values of one call per kind; one call instead of 13 matters because XLA:CPU
-    compiles each random call into a loop of its own (compile time). They are kept (``fusion.kept``):
-    XLA:CPU would otherwise fuse a copy of the normal sample's inverse error function into each of
-    their ~20 readers (docs/performance.md, "The prelude's compile")."""
+def _short(ps: PerturbationSet, key, q, length: int) -> tuple[dict, jnp.ndarray]:
+    """({kind: (magnitude, sign)}, each (length,), of every ``SHORT`` kind, and the constant
+    disturbance's direction (1,), rad): the values of ``_draw`` and ``_direction`` (a kind's first
+    n elements are its draw of n values), in three threefry hashes instead of one per random call
+    (``omnijax.threefry``: XLA:CPU compiles each call into a loop of its own, a tenth of a second
+    each). They are kept (``fusion.kept``): XLA:CPU would otherwise fuse a copy of the normal
+    sample's inverse error function into each of their ~20 readers (docs/performance.md, "The
+    prelude's compile"). The long sequences keep jax.random's calls: their keys broadcast to every
+    counter of one hash cost a 4096-draw prelude 40 ms more (12 % of a 0.7 s flight)."""
     idx = np.array([INDEX[n] for n in SHORT])
-    mag, sign = fusion.kept(lambda k, qs: jax.vmap(lambda i, qi: _draw(ps, i, k, (length,), qi))(jnp.asarray(idx), qs),
-                            key, q[idx])
-    return {n: (mag[j], sign[j]) for j, n in enumerate(SHORT)}
+    cd = SHORT.index("constant_disturbance")
+
+    def draws(k, qs):
+        dt = ps.lo.dtype
+        ki = threefry.as_key(threefry.hash_many((k[None], idx))[0])  # fold_in(key, i) of each kind
+        sub, dk = (threefry.as_key(h) for h in threefry.hash_many(
+            (ki[:, None], np.arange(3)), (ki[cd][None], np.array([7]))))  # split(., 3); the direction's fold_in(., 7)
+        bits, dbits = threefry.hash_many((sub[:, :, None], np.arange(length)), (dk[:, None], np.arange(1)))
+        u, heads = (threefry.uniform((bits[0][:, j], bits[1][:, j]), dt) for j in (0, 2))
+        z = threefry.normal((bits[0][:, 1], bits[1][:, 1]), dt)
+        qk = qs[:, None]  # as ``_draw``, per kind
+        u = jnp.where(jnp.isnan(qk), u, jnp.broadcast_to(qk, u.shape).astype(dt))
+        z = jnp.where(jnp.isnan(qk), z, jnp.broadcast_to(jax.scipy.special.ndtri(jnp.clip(qk, 1e-7, 1 - 1e-7)),
+                                                         z.shape).astype(dt))
+        pick = lambda a: a[idx][:, None]  # noqa: E731
+        mag = jnp.where(pick(ps.normal) > 0, pick(ps.mu) + pick(ps.sd) * z,
+                        pick(ps.lo) + (pick(ps.hi) - pick(ps.lo)) * u)
+        one = jnp.ones((), dt)
+        rsign = jnp.where(heads < 0.5 * one, one, -one)
+        return mag, jnp.where(pick(ps.sign) == 0, rsign, pick(ps.sign)), threefry.uniform(dbits, dt, 0.0, 2 * jnp.pi)[0]
+
+    mag, sign, direction = fusion.kept(draws, key, q[idx])
+    return {n: (mag[j], sign[j]) for j, n in enumerate(SHORT)}, direction
 
 
 class Draw(NamedTuple):
@@ -428,17 +450,19 @@ class Draw(NamedTuple):
 
 
 def sample(ps: PerturbationSet, nominal: Params, limits, key, nu: int, dt: float, n_dist: int, dist_dt=None,
-           q=None, n_rotors: int = 4, n_used=None):
+           q=None, n_rotors: int = 4, n_used=None, sequences: bool = True):
     """One draw: (Draw, dict of the sampled physical values). ``limits`` = (lo, hi) (nu,), the
     first ``n_rotors`` inputs rotor speeds and the rest servo angles; ``q`` (K,) quantiles of the
     magnitudes (NaN: random), see ``_sample``. ``n_dist`` is the sequences' length (a
     capacity, static); ``n_used`` (traced; None: ``n_dist``) how many of their values the flight reads,
-    over which the sampled means are taken."""
+    over which the sampled means are taken. ``sequences`` (static) False: no kind of the cell draws
+    a sequence (``has_sequences``), so none is built (zeros, as an off kind gives): their code is
+    not compiled, about a fifth of a small program's compile time."""
     on = lambda name: ps.on[INDEX[name]]  # noqa: E731
     f = nominal.m.dtype
     q = no_quantiles(f) if q is None else q
     nr, ns = n_rotors, nu - n_rotors
-    short = _short(ps, key, q, max(nr, ns, 3, 2))
+    short, cd_direction = _short(ps, key, q, max(nr, ns, 3, 2))
 
     def parts(name, shape=()):  # (magnitude, sign) of kind ``name``'s first prod(shape) values
         return tuple(a[:math.prod(shape)].reshape(shape) for a in short[name])
@@ -483,13 +507,14 @@ def sample(ps: PerturbationSet, nominal: Params, limits, key, nu: int, dt: float
     act = ActuatorParams(tau, delay, rate, jnp.concatenate([gain_b, gain_s]),
                          jnp.concatenate([jnp.zeros(nr, f), offset_s]), limits[0], limits[1])
 
-    xi_c = on("constant_disturbance") * _horizontal(*parts("constant_disturbance", (1, 2)),
-                                                     _direction(key, INDEX["constant_disturbance"], 1, f),
+    xi_c = on("constant_disturbance") * _horizontal(*parts("constant_disturbance", (1, 2)), cd_direction,
                                                      ps.cd_direction)[0]
     a_const = jnp.concatenate([xi_c * nominal.g, jnp.zeros(4, f)])
     # The two sequences (n_dist values per draw) are computed only when their kind is on: ``ps`` is
     # the cell's, the same for every draw, so under vmap the conditional stays one (off: zeros).
     def when_on(name, fn, shape):
+        if not sequences:
+            return jnp.zeros(shape, f)
         return jax.lax.cond(on(name) > 0, fn, lambda: jnp.zeros(shape, f))
 
     i_rd = INDEX["random_disturbance"]

@@ -78,6 +78,7 @@ class Sim(NamedTuple):
     actuator_dynamics: bool = True  # False: no lag or rate limit in the cell, the actuators pass through (faster)
     block_steps: int = 250  # control steps per block of the time loop (``blocks``; ``BLOCK_STEPS`` at most)
     n_dist_max: int = 0  # capacity of the disturbance sequence (>= n_dist; 0: n_dist), values
+    sequences: bool = True  # False: no kind of the cell draws a disturbance sequence, none is built (faster compile)
 
     @property
     def dt_c(self):
@@ -345,7 +346,8 @@ def prepare(sim: Sim, cell: CellInputs, kappa, key, quantiles=None, bounds=None)
     sp = numbers(sim, cell)
     draw, sampled = perturbations.sample(cell.pert, cell.nominal, cell.limits, key, nu, sim.dt, seq_len(sim),
                                          sp.dist_dt, quantiles, cfg.n_rotors,
-                                         (sp.n_steps * sim.n_sub + sp.dist_every - 1) // sp.dist_every)
+                                         (sp.n_steps * sim.n_sub + sp.dist_every - 1) // sp.dist_every,
+                                         sim.sequences)
     rg = control.robust_gain(sim.controller)  # the gain kappa scales (None: kappa does nothing)
     gains = cell.gains if rg is None else cell.gains._replace(**{rg: getattr(cell.gains, rg) * gain_scale(kappa, f)})
     # The allocation knows the actuator ranges and the actuators' rate limits over one control period.

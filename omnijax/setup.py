@@ -54,7 +54,7 @@ def make_sim(config, controller, duration=D.DURATION, dt=D.DT, control_dt=D.CONT
                capacity(int(max_delay) + 1) - 1, bool(record), initial, allocation=control.get_allocation(allocation),
                early_stop=bool(early_stop), attitude=attitude, actuator_dynamics=bool(actuator_dynamics),
                block_steps=min(BLOCK_STEPS, capacity(n_steps)),
-               n_dist_max=capacity(n_dist, MIN_SEQUENCE) if sequences else 1)
+               n_dist_max=capacity(n_dist, MIN_SEQUENCE) if sequences else 1, sequences=bool(sequences))
 
 
 MIN_SEQUENCE = 64  # disturbance updates a sequence holds at least (0.64 s at the default 100 Hz)
@@ -80,6 +80,10 @@ def make_inputs(sim: Sim, maneuver=D.MANEUVER, params: dict | Params | None = No
     """Traced inputs of one cell from user-level settings (validated)."""
     if jnp.dtype(dtype) == jnp.float64:
         precision.require_x64("a float64 cell")
+    if not sim.sequences and perturbations.has_sequences(perturbations_spec or []):
+        raise ValueError("perturbations: a kind that draws a disturbance sequence (random_disturbance, "
+                         "dryden_turbulence or a registered disturbance kind) needs a Sim made with "
+                         "sequences=True (setup.make_sim)")
     if isinstance(params, Params):
         validate(params)
         nominal = Params(*(jnp.asarray(x, dtype) for x in params))

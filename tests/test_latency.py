@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import omnijax
-from omnijax import cache, rollout, setup
+from omnijax import cache, perturbations, rollout, setup
 
 SWEEP = dict(name="latency", seed=3, draws=4, chunk=4,
              sim=dict(duration=0.3, dt=2e-3, control_dt=2e-3, eval_start=0.0),
@@ -46,6 +46,32 @@ def test_the_structure_ignores_the_numbers_and_keeps_what_shapes_the_program():
     assert rollout.structure(short) != rollout.structure(short._replace(attitude="so3"))
     recorded = short._replace(record=True)  # a recording's length is a shape: its numbers stay static
     assert rollout.structure(recorded) == recorded
+
+
+def test_a_cell_without_sequences_compiles_none_and_flies_the_same_rows():
+    """``sim.sequences`` False (the engine's choice for a cell whose kinds draw no disturbance
+    sequence): the program holds no code for the two sequences (fewer threefry hashes in its
+    lowered module, the Dryden filter's scan gone), and its rows are bit for bit those of the program
+    that builds them and finds them off. A sequence kind in such a cell is refused, saying why."""
+    from omnijax import runner
+
+    specs = ["mass", "bldc_error", "constant_disturbance"]
+    rows, hashes = [], []
+    for seq in (True, False):
+        sim = setup.make_sim("hedral", "smc", duration=0.2, eval_start=0.0, sequences=seq)
+        cell = setup.make_inputs(sim, perturbations_spec=specs)
+        rows.append(runner.run_draws(sim, cell, 5, np.arange(4), chunk=4))
+        text = runner._chunk_fn(sim, runner.local_devices()).lower(
+            runner.with_span(sim, cell), np.ones(4), np.arange(4), 5, np.full((4, len(perturbations.NAMES)), np.nan),
+            np.full((4, len(rollout.metrics.DECIDABLE)), np.inf)).as_text()
+        hashes.append(text.count("threefry2x32"))
+    assert set(rows[0]) == set(rows[1])
+    for k in rows[0]:
+        np.testing.assert_array_equal(rows[0][k], rows[1][k], err_msg=k)
+    assert 0 < hashes[1] < hashes[0], hashes
+    sim = setup.make_sim("hedral", "smc", duration=0.2, eval_start=0.0, sequences=False)
+    with pytest.raises(ValueError, match="sequences=True"):
+        setup.make_inputs(sim, perturbations_spec=["mass", "random_disturbance"])
 
 
 def test_capacities_are_powers_of_two_that_cover_the_flight():

@@ -209,14 +209,17 @@ def test_engine_rows_and_deterministic_cells():
 
 @pytest.mark.parametrize("dtype", [jnp.float32, F64])
 def test_kinds_drawn_together_are_the_per_kind_draws(dtype):
-    """``perturbations._short`` draws every short kind in one vmap over the kinds (a fraction of the
-    compile time): the first n values of each kind's row are bit for bit its own draw of n values,
-    at every shape ``sample`` takes from it, random and at fixed quantiles."""
+    """``perturbations._short`` draws every short kind in three threefry hashes (``omnijax.threefry``:
+    a fraction of the compile time): the first n values of each kind's row are bit for bit its own
+    draw of n values by jax.random (``_draw``), at every shape ``sample`` takes from it, random and
+    at fixed quantiles, and the constant disturbance's direction is ``_direction``'s."""
     ps = perturbations.build([{"kind": k, "sign": "random"} if k == "constant_disturbance" else k for k in ALL], dtype)
     key = perturbations.draw_key(7, 11)
     q = perturbations.no_quantiles(dtype).at[perturbations.INDEX["mass"]].set(0.3)
     q = q.at[perturbations.INDEX["bldc_error"]].set(0.9)
-    rows = jax.jit(lambda k, q: perturbations._short(ps, k, q, 4))(key, q)
+    rows, direction = jax.jit(lambda k, q: perturbations._short(ps, k, q, 4))(key, q)
+    i_cd = perturbations.INDEX["constant_disturbance"]
+    np.testing.assert_array_equal(direction, jax.jit(lambda k: perturbations._direction(k, i_cd, 1, dtype))(key))
     for name in perturbations.SHORT:
         i = perturbations.INDEX[name]
         for shape in ((), (1, 2), (3,), (4,)):
