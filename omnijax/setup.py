@@ -20,11 +20,12 @@ DTYPES = {"float32": jnp.float32, "float64": jnp.float64}
 def make_sim(config, controller, duration=D.DURATION, dt=D.DT, control_dt=D.CONTROL_DT, eval_start=D.EVAL_START,
              disturbance_rate_hz=D.DISTURBANCE_RATE_HZ, max_delay=0, record=False, initial=D.INITIAL,
              allocation=D.ALLOCATION, early_stop=D.EARLY_STOP, attitude=D.ATTITUDE, actuator_dynamics=True,
-             sequences=True) -> Sim:
+             sequences=False) -> Sim:
     """Validate the rates (s, Hz) and build the Sim; ``control_dt`` None: ``dt``; ``attitude``
     'euler' | 'so3' (``omnijax.attitude``); ``actuator_dynamics`` False: the cell has no actuator
     lag or rate limit (``perturbations.actuator_dynamics``), so the rollout skips their solution;
-    ``sequences`` False: no kind draws a disturbance sequence (``perturbations.has_sequences``).
+    ``sequences``: a kind may draw a disturbance sequence (``perturbations.has_sequences``; False,
+    the default: the program holds no sequence code, and ``make_inputs`` refuses such a kind).
     The capacities (``max_delay``, the disturbance sequence, the block length) are rounded up to
     powers of two (``capacity``), so that flights of other lengths and delays share a program."""
     cfg = configs.get_config(config) if isinstance(config, str) else config

@@ -97,7 +97,7 @@ def lowered():
     with precision.x64():
         kinds = list(perturbations.NAMES)
         sim = setup.make_sim("hedral", "smc", duration=0.01, dt=1e-3, control_dt=1e-3, eval_start=0.0,
-                             max_delay=perturbations.max_delay_steps(kinds, 1e-3))
+                             max_delay=perturbations.max_delay_steps(kinds, 1e-3), sequences=True)
         cell = setup.make_inputs(sim, "m3", perturbations_spec=kinds, dtype=jnp.float32)
         n, f = 64, jnp.float32
         args = (cell, jnp.ones(n, f), jnp.arange(n, dtype=jnp.uint32), jnp.uint32(0),
@@ -163,7 +163,8 @@ def test_rows_do_not_depend_on_the_choice():
     within 1e-5 relative, the command's total variation (chattering) within 1e-4, the limited-step
     fractions within one control step."""
     kinds = ["bldc_error", "mass", "random_disturbance"]
-    sim = setup.make_sim("hedral", "smc", 0.6, eval_start=0.1, actuator_dynamics=perturbations.actuator_dynamics(kinds))
+    sim = setup.make_sim("hedral", "smc", 0.6, eval_start=0.1, actuator_dynamics=perturbations.actuator_dynamics(kinds),
+                         sequences=perturbations.has_sequences(kinds))
     cell = setup.make_inputs(sim, "m3", perturbations_spec=kinds, dtype=jnp.float32)
     keys = jax.vmap(lambda i: perturbations.draw_key(0, i))(jnp.arange(4, dtype=jnp.uint32))
 

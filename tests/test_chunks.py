@@ -24,7 +24,7 @@ GiB = 1 << 30
 def cell():
     kinds = list(perturbations.NAMES)
     sim = setup.make_sim("hedral", "smc", duration=0.5, eval_start=0.1,
-                         max_delay=perturbations.max_delay_steps(kinds, 1e-3))
+                         max_delay=perturbations.max_delay_steps(kinds, 1e-3), sequences=True)
     return sim, setup.make_inputs(sim, "m3", perturbations_spec=kinds)
 
 

@@ -277,7 +277,8 @@ def test_failed_rows_have_no_whole_flight_metric():
 
 def _run(config, pert, maneuver="m3", duration=6.0, draws=4, kappa=1.0, controller="smc", eval_start=4.0, **kw):
     """One shared Sim for most tests below (6 s, evaluation from 4 s, 4 draws): one compilation."""
-    sim = setup.make_sim(config, controller, duration=duration, dt=1e-3, eval_start=eval_start, **kw)
+    sim = setup.make_sim(config, controller, duration=duration, dt=1e-3, eval_start=eval_start,
+                         sequences=perturbations.has_sequences(pert), **kw)
     cell = setup.make_inputs(sim, maneuver, perturbations_spec=pert, dtype=F64)
     return runner.run_draws(sim, cell, 0, np.arange(draws), chunk=draws, kappa=kappa)
 

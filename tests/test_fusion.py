@@ -93,7 +93,7 @@ def test_the_plant_step_computes_each_sine_once_per_stage():
 def test_rows_are_the_same_with_and_without_barriers():
     """float64, actuator lags and servos (the full actuator solution), every column."""
     with precision.x64():
-        sim = setup.make_sim("tilt_hedral", "smc", 0.6, eval_start=0.1, max_delay=3)
+        sim = setup.make_sim("tilt_hedral", "smc", 0.6, eval_start=0.1, max_delay=3, sequences=True)
         specs = perturbations.normalize([{"kind": "servo_delay", "magnitude": 0.03},
                                          {"kind": "bldc_error", "magnitude": {"uniform": [0.0, 0.1]}},
                                          {"kind": "random_disturbance", "magnitude": 0.05}], "p", 0.0)

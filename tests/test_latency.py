@@ -39,7 +39,7 @@ def test_the_structure_ignores_the_numbers_and_keeps_what_shapes_the_program():
     assert rollout.structure(short) == rollout.structure(long)
     assert rollout.span(short) != rollout.span(long)
     # With a disturbance sequence its capacity is static: flights within one power of two share it.
-    windy = [setup.make_sim("hedral", "smc", duration=d, eval_start=0.0) for d in (0.3, 0.6, 9.0)]
+    windy = [setup.make_sim("hedral", "smc", duration=d, eval_start=0.0, sequences=True) for d in (0.3, 0.6, 9.0)]
     assert rollout.structure(windy[0]) == rollout.structure(windy[1]) != rollout.structure(windy[2])
     assert rollout.structure(short) != rollout.structure(setup.make_sim("tilt", "smc", duration=0.3,
                                                                         eval_start=0.0))
@@ -76,11 +76,11 @@ def test_a_cell_without_sequences_compiles_none_and_flies_the_same_rows():
 
 def test_capacities_are_powers_of_two_that_cover_the_flight():
     assert [setup.capacity(n) for n in (0, 1, 2, 3, 250, 256, 257)] == [1, 1, 2, 4, 256, 256, 512]
-    sim = setup.make_sim("hedral", "smc", duration=10.0, dt=1e-3, eval_start=0.0, max_delay=5)
+    sim = setup.make_sim("hedral", "smc", duration=10.0, dt=1e-3, eval_start=0.0, max_delay=5, sequences=True)
     assert sim.n_dist == 1000 and sim.n_dist_max == 1024  # 100 Hz for 10 s
     assert sim.max_delay == 7 and sim.block_steps == rollout.BLOCK_STEPS
     assert setup.make_sim("hedral", "smc", duration=0.05, dt=1e-3, eval_start=0.0).block_steps == 64
-    assert setup.make_sim("hedral", "smc", duration=1.0, eval_start=0.0, sequences=False).n_dist_max == 1
+    assert setup.make_sim("hedral", "smc", duration=1.0, eval_start=0.0).n_dist_max == 1  # no sequences: the default
 
 
 @pytest.fixture

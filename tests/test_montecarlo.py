@@ -12,7 +12,7 @@ ALL = list(perturbations.NAMES)
 
 
 def short(record=False, duration=0.4):
-    return setup.make_sim("hedral", "smc", duration=duration, dt=1e-3, eval_start=0.1, record=record)
+    return setup.make_sim("hedral", "smc", duration=duration, dt=1e-3, eval_start=0.1, record=record, sequences=True)
 
 
 def frame(res):
@@ -140,7 +140,8 @@ def test_paper_magnitudes():
 
 
 def test_random_disturbance_range_mean_and_rate():
-    sim = setup.make_sim("hedral", "smc", duration=20.0, dt=1e-3, disturbance_rate_hz=100.0, eval_start=0.0)
+    sim = setup.make_sim("hedral", "smc", duration=20.0, dt=1e-3, disturbance_rate_hz=100.0, eval_start=0.0,
+                         sequences=True)
     assert sim.dist_every == 10 and sim.n_dist == 2000
     nominal = default_params(F64)
     ps = perturbations.build([{"kind": "random_disturbance", "direction": "axes"}], F64)

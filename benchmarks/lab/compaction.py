@@ -38,7 +38,8 @@ def main(argv=None):
     import omnijax
     from omnijax import metrics, perturbations, runner, setup
 
-    sim = setup.make_sim(a.config, "smc", a.duration, eval_start=min(5.0, a.duration / 3), actuator_dynamics=False)
+    sim = setup.make_sim(a.config, "smc", a.duration, eval_start=min(5.0, a.duration / 3), actuator_dynamics=False,
+                         sequences=True)
     specs = perturbations.normalize(["random_disturbance"], "perturbations", 0.0)
     cell = setup.make_inputs(sim, "m3", None, None, specs)
     n, C = a.rows, len(metrics.DECIDABLE)
