@@ -98,10 +98,10 @@ def make(batch: int, unc: str, duration: float, dtype=jnp.float32, record=False,
     ``package``: whose omnijax builds them (``_modules``)."""
     pert, stp, _ = _modules(package)
     kinds = specs(unc, package)
+    seq = {"sequences": pert.has_sequences(kinds)} if hasattr(pert, "has_sequences") else {}  # pair.py's older packages
     sim = stp.make_sim("hedral", "smc", duration=duration, dt=DT, control_dt=DT, eval_start=0.0,
                        max_delay=pert.max_delay_steps(kinds, DT), record=record,
-                       actuator_dynamics=pert.actuator_dynamics(kinds),
-                       sequences=pert.has_sequences(kinds))._replace(early_stop=False)
+                       actuator_dynamics=pert.actuator_dynamics(kinds), **seq)._replace(early_stop=False)
     cell = stp.make_inputs(sim, "m3", perturbations_spec=kinds, dtype=dtype)
     return sim, cell
 
