@@ -208,10 +208,12 @@ def check(settings: dict | Cell):
 
 def structure(settings: dict | Cell):
     """The static part of a cell's Sim with its numbers zeroed (``rollout.structure``): cells with
-    equal ones fly the same compiled programs, whatever their durations, windows and rates."""
+    equal ones fly the same compiled programs, whatever their durations, windows and rates. Only
+    the Sim is built (``engine.build_sim``): no inputs, so ``check`` is what validates a cell."""
+    from . import engine
     from .rollout import structure as of
 
-    return of(check(settings))
+    return of(engine.build_sim(Cell.from_dict(settings))[0])
 
 
 def physics_warnings(settings: dict | Cell) -> list[str]:

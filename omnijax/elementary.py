@@ -17,6 +17,7 @@ has vectorized intrinsics); the choice is made when tracing, from the dtype and 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax import lax
 
 from . import backend
 
@@ -30,6 +31,7 @@ _A1, _A2, _A3, _A4 = (np.float32(8.05374449538e-2), np.float32(-1.38776856032e-1
                       np.float32(-3.33329491539e-1))
 _TAN_PI_8 = np.float32(0.4142135623730950)
 _PI, _PI_2, _PI_4 = np.float32(np.pi), np.float32(np.pi / 2), np.float32(np.pi / 4)
+_ONE, _HALF = np.float32(1.0), np.float32(0.5)
 
 
 def _fast(x) -> bool:
@@ -38,21 +40,23 @@ def _fast(x) -> bool:
 
 def sincos(x):
     """(sin x, cos x). float32: x = j pi/2 + r with |r| <= pi/4, one sine and one cosine
-    polynomial in r, the quadrant j mod 4 choosing and signing them."""
+    polynomial in r, the quadrant j mod 4 choosing and signing them. Written in ``lax`` (the
+    operands are float32 arrays here): the same program as ``jnp``'s operators, traced in a
+    third of the time, and a step traces ~50 of them (docs/performance.md, "Tracing")."""
     x = jnp.asarray(x)
     if not _fast(x):
         return jnp.sin(x), jnp.cos(x)
-    j = jnp.round(x * _TWO_OVER_PI)
-    r = ((x - j * _DP1) - j * _DP2) - j * _DP3
-    z = r * r
-    s = r + r * z * (_S1 + z * (_S2 + z * _S3))
-    c = 1.0 - 0.5 * z + z * z * (_C1 + z * (_C2 + z * _C3))
-    q = j.astype(jnp.int32) & 3  # two's complement: -1 & 3 = 3, the quadrant of x
-    swap = (q & 1) == 1
-    sin = jnp.where(swap, c, s)
-    cos = jnp.where(swap, s, c)
-    sin = jnp.where(q >= 2, -sin, sin)
-    cos = jnp.where((q == 1) | (q == 2), -cos, cos)
+    mul, add, sub, sel = lax.mul, lax.add, lax.sub, lax.select
+    j = lax.round(mul(x, _TWO_OVER_PI), lax.RoundingMethod.TO_NEAREST_EVEN)
+    r = sub(sub(sub(x, mul(j, _DP1)), mul(j, _DP2)), mul(j, _DP3))
+    z = mul(r, r)
+    s = add(r, mul(mul(r, z), add(_S1, mul(z, add(_S2, mul(z, _S3))))))
+    c = add(sub(_ONE, mul(_HALF, z)), mul(mul(z, z), add(_C1, mul(z, add(_C2, mul(z, _C3))))))
+    q = lax.bitwise_and(lax.convert_element_type(j, np.int32), np.int32(3))  # -1 & 3 = 3: the quadrant of x
+    swap = lax.eq(lax.bitwise_and(q, np.int32(1)), np.int32(1))
+    sin, cos = sel(swap, c, s), sel(swap, s, c)
+    sin = sel(lax.ge(q, np.int32(2)), lax.neg(sin), sin)
+    cos = sel(lax.bitwise_or(lax.eq(q, np.int32(1)), lax.eq(q, np.int32(2))), lax.neg(cos), cos)
     return sin, cos
 
 

@@ -15,10 +15,10 @@ from .params import PAPER
 from .settings import Cell
 
 
-def build(cell: Cell | dict):
-    """(Sim, CellInputs) of a cell, its plug-ins imported first (a Dask worker's process too);
-    raises ValueError with what is wrong. A float64 cell must be built inside ``precision.x64()``
-    (``run_chunk`` does)."""
+def build_sim(cell: Cell | dict):
+    """(Sim, normalized perturbation specs, dtype) of a cell, its plug-ins imported first (a Dask
+    worker's process too): the static half of ``build``, no arrays made. Raises ValueError with
+    what is wrong."""
     cell = Cell.from_dict(cell)
     plugins.load_installed()
     plugins.load(list(cell.plugins))
@@ -30,6 +30,14 @@ def build(cell: Cell | dict):
     sim = setup.make_sim(cell.config, cell.controller, max_delay=perturbations.max_delay_steps(specs, cell.sim.dt),
                          actuator_dynamics=perturbations.actuator_dynamics(specs),
                          sequences=perturbations.has_sequences(specs), **sim_opts)
+    return sim, specs, dtype
+
+
+def build(cell: Cell | dict):
+    """(Sim, CellInputs) of a cell (``build_sim``, then its traced inputs); raises ValueError with
+    what is wrong. A float64 cell must be built inside ``precision.x64()`` (``run_chunk`` does)."""
+    cell = Cell.from_dict(cell)
+    sim, specs, dtype = build_sim(cell)
     inputs = setup.make_inputs(sim, cell.maneuver, cell.params, cell.gains, specs, cell.limits.omega_max,
                                cell.limits.angle_max_deg, cell.criteria.model_dump(), dtype)
     return sim, inputs

@@ -483,9 +483,13 @@ def fly(sim: Sim, cell: CellInputs, lane: Lane, carry: Carry, kappa):
         final = jax.lax.fori_loop(0, blocks(sim, sp.n_steps)[1],
                                   lambda b, c: run_block(sim, cell, lane, c, b)[0], carry)
     else:
+        # Under vmap the loop's predicate differs per draw, so its whole carry is batched; saying so
+        # from the start (a select on the draw's own kappa) spares vmap a pass of batching the body.
+        one = jnp.ravel(kappa)[0] == jnp.ravel(kappa)[0]
+        start = jax.tree.map(lambda a: jnp.where(one, a, a), (jnp.int32(0), carry))
         _, final = jax.lax.while_loop(lambda s: undecided(sim, cell, lane, s[1], s[0]),
                                       lambda s: (s[0] + 1, run_block(sim, cell, lane, s[1], s[0], whole=True)[0]),
-                                      (jnp.int32(0), carry))
+                                      start)
     return finish(sim, cell, final, kappa), series
 
 
