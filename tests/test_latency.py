@@ -48,6 +48,26 @@ def test_the_structure_ignores_the_numbers_and_keeps_what_shapes_the_program():
     assert rollout.structure(recorded) == recorded
 
 
+def test_a_cells_structure_is_its_sims_and_builds_no_inputs(monkeypatch):
+    """The sweep keys each part's programs by ``cell.structure``: the Sim that ``engine.build``
+    makes, zeroed numbers, without building the cell's arrays (``engine.build_sim``)."""
+    from omnijax import engine
+    from omnijax.cell import structure
+
+    cell = {"config": "tilt_hedral", "controller": "smc", "sim": {"duration": 0.5, "eval_start": 0.0, "dt": 0.002},
+            "perturbations": [{"kind": "servo_delay", "magnitude": 0.02, "reading": "lag"}, "mass"]}
+    sim, _ = engine.build(cell)
+    assert sim.actuator_dynamics and not sim.sequences  # what the kinds decide is in the Sim
+
+    def no_inputs(*a, **k):
+        raise AssertionError("cell.structure built the cell's inputs")
+
+    monkeypatch.setattr(setup, "make_inputs", no_inputs)
+    assert structure(cell) == rollout.structure(sim)
+    with pytest.raises(ValueError, match="configuration"):
+        structure({**cell, "config": "octahedral"})
+
+
 def test_a_cell_without_sequences_compiles_none_and_flies_the_same_rows():
     """``sim.sequences`` False (the engine's choice for a cell whose kinds draw no disturbance
     sequence): the program holds no code for the two sequences (fewer threefry hashes in its
