@@ -41,8 +41,8 @@ def _fast(x) -> bool:
 def sincos(x):
     """(sin x, cos x). float32: x = j pi/2 + r with |r| <= pi/4, one sine and one cosine
     polynomial in r, the quadrant j mod 4 choosing and signing them. Written in ``lax`` (the
-    operands are float32 arrays here): the same program as ``jnp``'s operators, traced in a
-    third of the time, and a step traces ~50 of them (docs/performance.md, "Tracing")."""
+    operands are float32 arrays here): the same program as ``jnp``'s operators, each of which is
+    a small jitted function to trace, 1,825 of a rollout's 4,824 (docs/performance.md, "Tracing")."""
     x = jnp.asarray(x)
     if not _fast(x):
         return jnp.sin(x), jnp.cos(x)
