@@ -141,3 +141,60 @@ def test_the_cache_turns_off_by_environment_and_leaves_a_users_own_setting(fresh
     jax.config.update("jax_compilation_cache_dir", None)
     monkeypatch.setenv(cache.ENV_DIR, str(fresh_cache / "here"))
     assert cache.ensure() == fresh_cache / "here"
+
+
+def test_a_later_process_loads_the_compiled_program_instead_of_tracing_it(fresh_cache, monkeypatch):
+    """With omnijax's cache folder in use, a program XLA has just compiled is also stored as an
+    executable (``omnijax.executables``): a later process (here: the programs in memory dropped)
+    loads it without tracing and flies the same rows. A damaged file is removed and the program
+    compiled again; after an edit of omnijax (another source digest) the program is traced, and,
+    coming from jax's cache, not stored; a rollout that runs code from outside omnijax never uses
+    the store."""
+    from omnijax import compiled, control, executables, metrics, runner
+
+    sim = setup.make_sim("hedral", "smc", duration=0.2, eval_start=0.0)
+    cell = setup.make_inputs(sim, perturbations_spec=["mass"])
+
+    def fly():
+        return runner.run_draws(sim, cell, 5, np.arange(4), chunk=4)
+
+    def same(a, b):
+        assert set(a) == set(b)
+        for k in a:
+            np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+    def stored():
+        return sorted(cache.folder().glob("*" + executables.SUFFIX))
+
+    traces = []
+    trace = runner.rollout_batch
+    monkeypatch.setattr(runner, "rollout_batch", lambda *a: traces.append(1) or trace(*a))
+
+    def anew():  # the traces of a flight in a new process (no program in memory)
+        compiled.clear()
+        n = len(traces)
+        rows = fly()
+        return rows, len(traces) - n
+
+    first, n = anew()
+    (exe,) = stored()
+    assert n == 1 and stat.S_IMODE(os.stat(exe).st_mode) == 0o600
+    rows, n = anew()
+    assert n == 0  # loaded, not traced
+    same(first, rows)
+    exe.write_bytes(b"not an executable")
+    rows, n = anew()
+    assert n == 1 and stored() == []  # removed; compiled from jax's cache, so nothing stored in its place
+    same(first, rows)
+    with monkeypatch.context() as m:
+        m.setattr(executables, "source_digest", lambda: "an edited omnijax")
+        rows, n = anew()
+    assert n == 1 and stored() == []
+    same(first, rows)
+    assert runner.own_code()
+    monkeypatch.setitem(metrics.EXTRA, "mine", object())
+    assert not runner.own_code()
+    monkeypatch.delitem(metrics.EXTRA, "mine")
+    monkeypatch.setitem(control.CONTROLLERS, "mine", type("Module", (), {"__name__": "mypkg.controller"}))
+    assert not runner.own_code()
+    compiled.clear()

@@ -1,0 +1,166 @@
+"""Compiled rollouts kept on disk as executables, so that a later process skips tracing and lowering
+them: with jax's persistent cache alone (``omnijax.cache``) a warm run still traces and lowers every
+program (about 1.2 s each on a 2-core CPU, holding Python's lock) before jax finds its compiled code.
+
+``Program(fn, static)`` wraps a jitted rollout; its first call for a signature of arguments (the
+pytree, shapes, dtypes and weak types of its leaves) loads the executable stored under a key, or
+compiles ``fn`` for them (through jax's own cache) and stores it. The key is a SHA-256 of the
+static description (the Sim's structure and the devices), the signature, the source of every
+omnijax module, the versions of jax, jaxlib and numpy, the jax settings that change a trace, and
+``XLA_FLAGS``. Only a program XLA has just compiled is stored: one that jax loaded from its own cache
+serializes without part of its code on XLA:CPU (jax 0.10: loading it fails with "Function ... not
+found"), so after an edit of omnijax that leaves a program as it was, that program is traced until it
+is compiled again. A stored executable that fails its first call is deleted and the call compiled
+anew. Files sit beside jax's in the cache folder (``omnijax.cache``), named
+``*.omnijax-exe``, written atomically, readable by their user only; the ``KEEP`` most recently used
+are kept. Off wherever the cache folder is (``OMNIJAX_CACHE=0``, ``cache.disable()``, a folder the
+user gave jax), and for rollouts that run code from outside omnijax (a registered metric,
+perturbation kind or controller): the source digest does not cover it. Code that replaces omnijax's
+functions while it runs must turn the cache off.
+"""
+from __future__ import annotations
+
+import functools
+import hashlib
+import os
+import pickle
+import tempfile
+import threading
+from collections.abc import Callable
+from pathlib import Path
+
+from . import cache
+
+SUFFIX = ".omnijax-exe"
+KEEP = 64  # executables kept in the folder (a rollout's: 1-10 MB)
+FORMAT = 2  # the files' layout; part of the key
+SETTINGS = ("jax_enable_x64", "jax_numpy_rank_promotion", "jax_numpy_dtype_promotion", "jax_default_matmul_precision",
+            "jax_threefry_partitionable", "jax_default_prng_impl", "jax_enable_checks", "jax_debug_nans",
+            "jax_disable_jit")  # jax settings that change what a trace gives
+_PACKAGE = Path(__file__).resolve().parent
+_HIT = "/jax/compilation_cache/cache_hits"  # jax's event: a program came from its persistent cache
+_here = threading.local()  # .hit: that event in this thread since the last reset (``_compile``)
+
+
+def _on_event(event: str, **_) -> None:
+    if event == _HIT:
+        _here.hit = True
+
+
+@functools.cache
+def _listen() -> None:
+    import jax
+
+    jax.monitoring.register_event_listener(_on_event)
+
+
+@functools.cache
+def source_digest() -> str:
+    """SHA-256 of every omnijax module's path and bytes (read once per process)."""
+    h = hashlib.sha256()
+    for path in sorted(_PACKAGE.rglob("*.py")):
+        h.update(str(path.relative_to(_PACKAGE)).encode() + b"\0" + path.read_bytes() + b"\0")
+    return h.hexdigest()
+
+
+def signature(args) -> str:
+    """The arguments as a trace sees them: their pytree and each leaf's shape, dtype and weak type."""
+    import jax
+
+    leaves, tree = jax.tree.flatten(args)
+    return f"{tree}|" + ",".join(str(jax.typeof(x)) for x in leaves)
+
+
+def key(static: str, sig: str) -> str:
+    """The file name stem of an executable: SHA-256 of everything its compiled code depends on."""
+    import jax
+    import jaxlib
+    import numpy as np
+
+    settings = tuple((s, str(getattr(jax.config, s, None))) for s in SETTINGS)
+    parts = (FORMAT, jax.__version__, jaxlib.__version__, np.__version__, os.environ.get("XLA_FLAGS", ""), settings,
+             source_digest(), static, sig)
+    return hashlib.sha256(repr(parts).encode()).hexdigest()
+
+
+class Program:
+    """A jitted function whose executables are kept on disk (module docstring). ``own_code()`` says
+    whether the traced code is omnijax's alone (else: jit as usual). Attributes other than calling
+    (``lower``, ``trace``, ...) are the jitted function's."""
+
+    def __init__(self, fn: Callable, static: str, devices: tuple, own_code: Callable[[], bool]):
+        self.fn, self.static, self.devices, self.own_code = fn, static, devices, own_code
+        self._loaded: dict = {}
+        self._lock = threading.Lock()
+
+    def __getattr__(self, name):
+        return getattr(self.fn, name)
+
+    def __call__(self, *args):
+        folder = cache.ensure()
+        if folder is None or not self.own_code():
+            return self.fn(*args)
+        sig = signature(args)
+        path = folder / (key(self.static, sig) + SUFFIX)
+        with self._lock:
+            exe = self._loaded.get(sig)
+            if exe is None:
+                exe = self._load(path)
+                if exe is not None:  # its first call tells whether it runs
+                    import jax
+
+                    try:
+                        out = jax.block_until_ready(exe(*args))
+                    except Exception:  # noqa: BLE001  (an executable that cannot run here: compile it again)
+                        path.unlink(missing_ok=True)
+                    else:
+                        self._loaded[sig] = exe
+                        return out
+                exe = self._loaded[sig] = self._compile(path, args)
+        return exe(*args)
+
+    def _load(self, path: Path):
+        """The executable stored at ``path``, or None (none there, or a file that does not load)."""
+        from jax.experimental.serialize_executable import deserialize_and_load
+
+        if not path.is_file():
+            return None
+        try:
+            with open(path, "rb") as fh:
+                payload, in_tree, out_tree = pickle.load(fh)
+            exe = deserialize_and_load(payload, in_tree, out_tree, backend=self.devices[0].platform,
+                                       execution_devices=list(self.devices))
+        except Exception:  # noqa: BLE001  (a truncated or foreign file: removed, the program compiled instead)
+            path.unlink(missing_ok=True)
+            return None
+        os.utime(path)  # recently used
+        return exe
+
+    def _compile(self, path: Path, args):
+        """Compile for ``args`` (jax's cache may have it); store the executable if XLA compiled it now."""
+        from jax.experimental.serialize_executable import serialize
+
+        _listen()
+        _here.hit = False
+        exe = self.fn.lower(*args).compile()
+        if not _here.hit:
+            try:
+                _store(path, pickle.dumps(serialize(exe)))
+            except Exception:  # noqa: BLE001  (a full disk or an executable jax cannot serialize costs time, not a run)
+                pass
+        return exe
+
+
+def _store(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically (mode 0600), then keep the ``KEEP`` most recently used files."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".part")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    files = sorted(path.parent.glob("*" + SUFFIX), key=lambda p: p.stat().st_mtime, reverse=True)
+    for old in files[KEEP:]:
+        old.unlink(missing_ok=True)
