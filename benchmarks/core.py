@@ -11,7 +11,10 @@ no uncertainties ("none") and once with every perturbation kind switched on ("al
 What is timed: ``runner._chunk_fn(sim, devices)``, the jitted ``shard_map(vmap(rollout))``
 that ``runner.run_draws`` calls per chunk (batch = one chunk), on every local device
 (batch 1: one device, since a shard needs at least one draw). Compilation
-(``.lower(...).compile()``) is timed apart; one warm-up execution; then at least
+(``.lower(...).compile()``) is timed apart, with omnijax's persistent cache off (``OMNIJAX_CACHE=0``
+unless the environment says otherwise), so ``compile_s`` is XLA compiling; where a cache folder is
+given to jax (``JAX_COMPILATION_CACHE_DIR``, as ``gpu.py`` does), ``compile_from_cache`` says whether
+the program was loaded from it instead; one warm-up execution; then at least
 ``--repeats`` executions and ``--min-time`` seconds, each closed by ``block_until_ready``.
 ``draw_steps_per_s`` = batch x n_steps / median wall (``best`` is also recorded). The
 per-draw prelude (perturbation sampling, G_b^+ of the nominal model, initial command) and
@@ -39,6 +42,7 @@ from __future__ import annotations
 import os
 
 os.environ.setdefault("XLA_FLAGS", f"--xla_force_host_platform_device_count={os.cpu_count() or 1}")
+os.environ.setdefault("OMNIJAX_CACHE", "0")  # compile_s is a compilation, not a load from ~/.cache/omnijax
 
 import argparse  # noqa: E402
 import importlib  # noqa: E402
@@ -158,9 +162,16 @@ def bench(batch: int, unc: str, target_s: float = 3.0, min_time: float = 3.0, re
     runner._chunk_fn.cache_clear()
     fn = runner._chunk_fn(sim, devices)
     args = chunk_args(cell, batch)
+    hits = []
+
+    def listen(event, **_):
+        hits.append(event == "/jax/compilation_cache/cache_hits")
+
+    jax.monitoring.register_event_listener(listen)
     t0 = time.perf_counter()
     compiled = fn.lower(*args).compile()
     compile_s = time.perf_counter() - t0
+    jax.monitoring.unregister_event_listener(listen)
     mem = compiled.memory_analysis()  # XLA's buffer plan: what one chunk of this batch needs on the device
     t0 = time.perf_counter()
     out = jax.block_until_ready(compiled(*args))  # warm-up
@@ -175,7 +186,8 @@ def bench(batch: int, unc: str, target_s: float = 3.0, min_time: float = 3.0, re
     return dict(impl="omnijax", batch=batch, uncertainties=unc, dtype="float32", n_steps=sim.n_steps,
                 duration_s=sim.duration, reps=len(walls), wall_s=wall, wall_best_s=min(walls),
                 first_call_s=first_s, draw_steps_per_s=n / wall, draw_steps_per_s_best=n / min(walls),
-                compile_s=compile_s, n_ok=int((status == 0).sum()), cpu_util=cpu_util, barriers=barriers,
+                compile_s=compile_s, compile_from_cache=any(hits), n_ok=int((status == 0).sum()), cpu_util=cpu_util,
+                barriers=barriers,
                 load_avg_1min=os.getloadavg()[0], temp_bytes=getattr(mem, "temp_size_in_bytes", None),
                 buffer_bytes=buffers, **device_memory(devices[0]),
                 devices=[str(d) for d in devices], device_kind=devices[0].device_kind, n_devices=len(devices),

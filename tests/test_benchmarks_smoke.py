@@ -68,6 +68,7 @@ def test_core_bench_tiny(tmp_path):
     assert [(r["batch"], r["uncertainties"]) for r in runs] == [(2, "none"), (2, "all")]
     for r in runs:
         assert r["n_steps"] == 5 and r["draw_steps_per_s"] > 0 and r["compile_s"] > 0
+        assert isinstance(r["compile_from_cache"], bool)  # the suite gives jax a cache folder: a load is said so
         assert r["devices"] and r["n_devices"] in (1, 2) and r["n_ok"] == 2
     costs = [r for r in recs if "flops_per_draw_step" in r]
     assert [r["uncertainties"] for r in costs] == ["none", "all"]
