@@ -2,21 +2,23 @@
 them: with jax's persistent cache alone (``omnijax.cache``) a warm run still traces and lowers every
 program (about 1.2 s each on a 2-core CPU, holding Python's lock) before jax finds its compiled code.
 
-``Program(fn, static)`` wraps a jitted rollout; its first call for a signature of arguments (the
-pytree, shapes, dtypes and weak types of its leaves) loads the executable stored under a key, or
-compiles ``fn`` for them (through jax's own cache) and stores it. The key is a SHA-256 of the
-static description (the Sim's structure and the devices), the signature, the source of every
-omnijax module, the versions of jax, jaxlib and numpy, the jax settings that change a trace, and
-``XLA_FLAGS``. Only a program XLA has just compiled is stored: one that jax loaded from its own cache
-serializes without part of its code on XLA:CPU (jax 0.10: loading it fails with "Function ... not
-found"), so after an edit of omnijax that leaves a program as it was, that program is traced until it
-is compiled again. A stored executable that fails its first call is deleted and the call compiled
-anew. Files sit beside jax's in the cache folder (``omnijax.cache``), named
-``*.omnijax-exe``, written atomically, readable by their user only; the ``KEEP`` most recently used
-are kept. Off wherever the cache folder is (``OMNIJAX_CACHE=0``, ``cache.disable()``, a folder the
-user gave jax), and for rollouts that run code from outside omnijax (a registered metric,
-perturbation kind or controller): the source digest does not cover it. Code that replaces omnijax's
-functions while it runs must turn the cache off.
+``Program(fn, static, devices, own_code)`` wraps a jitted rollout; its first call for a signature
+of arguments (the pytree, shapes, dtypes and weak types of its leaves) loads the executable stored
+under a key, or compiles ``fn`` for them (through jax's own cache) and stores it. The key is a
+SHA-256 of the static description (the Sim's structure and the devices), the signature, the source
+of every omnijax module, the versions of jax, jaxlib and numpy, the jax settings that change a
+trace, ``XLA_FLAGS`` and the host's processor (a cache folder may be shared by machines).
+
+Only a program XLA has just compiled is stored: one that jax loaded from its own cache serializes
+without part of its code on XLA:CPU (jax 0.10: running the copy fails with "Function ... not
+found"), so after an edit of omnijax that leaves a program as it was, that program is traced (and
+loaded from jax's cache) until XLA compiles it again. A stored executable that does not load or
+fails its first call is deleted and the program compiled. Files sit beside jax's in the cache
+folder, named ``*.omnijax-exe``, written atomically, readable by their user only; the ``KEEP`` most
+recently used are kept. Off wherever the cache folder is (``OMNIJAX_CACHE=0``,
+``cache.disable()``, a folder the user gave jax), and for rollouts that run code from outside
+omnijax (a registered metric, perturbation kind or controller): the source digest does not cover
+it. Code that replaces omnijax's functions while it runs must turn the cache off.
 """
 from __future__ import annotations
 
@@ -71,6 +73,21 @@ def signature(args) -> str:
     return f"{tree}|" + ",".join(str(jax.typeof(x)) for x in leaves)
 
 
+@functools.cache
+def host() -> str:
+    """The processor the code is compiled for (XLA:CPU targets the host's instruction set): its
+    architecture and, on Linux, the model and feature flags of /proc/cpuinfo."""
+    import platform
+
+    text = ""
+    try:
+        with open("/proc/cpuinfo") as fh:
+            text = "".join(sorted({ln for ln in fh if ln.startswith(("model name", "flags", "Features"))}))
+    except OSError:
+        pass
+    return platform.machine() + "|" + platform.processor() + "|" + text
+
+
 def key(static: str, sig: str) -> str:
     """The file name stem of an executable: SHA-256 of everything its compiled code depends on."""
     import jax
@@ -79,7 +96,7 @@ def key(static: str, sig: str) -> str:
 
     settings = tuple((s, str(getattr(jax.config, s, None))) for s in SETTINGS)
     parts = (FORMAT, jax.__version__, jaxlib.__version__, np.__version__, os.environ.get("XLA_FLAGS", ""), settings,
-             source_digest(), static, sig)
+             host(), source_digest(), static, sig)
     return hashlib.sha256(repr(parts).encode()).hexdigest()
 
 
