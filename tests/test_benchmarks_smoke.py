@@ -57,19 +57,20 @@ def _load(name):
 
 
 def test_core_bench_tiny(tmp_path):
-    """core.py end to end at batch 2, a few steps: timing records, cost analysis, peak."""
+    """core.py end to end at batch 8, a few steps: timing records, cost analysis, peak. (Batch 8 and
+    5 steps are the GPU script's smoke workload: its core stages load this program from the suite's cache.)"""
     out = tmp_path / "core.json"
-    subprocess.run([sys.executable, str(BENCH / "core.py"), "--batches", "2", "--uncertainties", "none,all",
+    subprocess.run([sys.executable, str(BENCH / "core.py"), "--batches", "8", "--uncertainties", "none,all",
                     "--duration", "0.005", "--min-time", "0", "--repeats", "1", "--cost-batch", "2",
                     "--peak-n", "128", "--json", str(out)], check=True, cwd=tmp_path, timeout=600,
                    capture_output=True)
     recs = json.loads(out.read_text())
     runs = [r for r in recs if "draw_steps_per_s" in r]
-    assert [(r["batch"], r["uncertainties"]) for r in runs] == [(2, "none"), (2, "all")]
+    assert [(r["batch"], r["uncertainties"]) for r in runs] == [(8, "none"), (8, "all")]
     for r in runs:
         assert r["n_steps"] == 5 and r["draw_steps_per_s"] > 0 and r["compile_s"] > 0
         assert isinstance(r["compile_from_cache"], bool)  # the suite gives jax a cache folder: a load is said so
-        assert r["devices"] and r["n_devices"] in (1, 2) and r["n_ok"] == 2
+        assert r["devices"] and r["n_devices"] in (1, 2) and r["n_ok"] == 8
     costs = [r for r in recs if "flops_per_draw_step" in r]
     assert [r["uncertainties"] for r in costs] == ["none", "all"]
     for c in costs:
@@ -128,7 +129,8 @@ def test_gpu_script_smoke(tmp_path):
     gpu.json holds their figures and the ratios. Without --smoke it refuses a machine with no GPU,
     saying so."""
     env = {**os.environ, "PYTHON": sys.executable}
-    res = subprocess.run(["bash", str(BENCH / "gpu.sh"), str(tmp_path / "smoke"), "--smoke"], env=env, timeout=900,
+    res = subprocess.run(["bash", str(BENCH / "gpu.sh"), str(tmp_path / "smoke"), "--smoke", "--cache",
+                          os.environ["JAX_COMPILATION_CACHE_DIR"]], env=env, timeout=900,
                          capture_output=True, text=True)
     assert res.returncode == 0, res.stderr[-3000:]
     s = json.loads((tmp_path / "smoke" / "gpu.json").read_text())
