@@ -37,11 +37,13 @@ SUFFIX = ".omnijax-exe"
 KEEP = 64  # executables kept in the folder (a rollout's: 1-10 MB)
 FORMAT = 2  # the files' layout; part of the key
 SETTINGS = ("jax_enable_x64", "jax_numpy_rank_promotion", "jax_numpy_dtype_promotion", "jax_default_matmul_precision",
-            "jax_threefry_partitionable", "jax_default_prng_impl", "jax_enable_checks", "jax_debug_nans",
-            "jax_disable_jit")  # jax settings that change what a trace gives
+            "jax_threefry_partitionable", "jax_default_prng_impl", "jax_random_seed_offset", "jax_enable_checks",
+            "jax_debug_nans", "jax_disable_jit")  # where jax does not list its trace settings (``settings``)
 _PACKAGE = Path(__file__).resolve().parent
+_XLA_FLAGS = os.environ.get("XLA_FLAGS", "")  # as the backend will start with them (read at import)
 _HIT = "/jax/compilation_cache/cache_hits"  # jax's event: a program came from its persistent cache
-_here = threading.local()  # .hit: that event in this thread since the last reset (``_compile``)
+_COMPILED = "/jax/core/compile/backend_compile_duration"  # jax's event: XLA compiled a program
+_here = threading.local()  # .hit, .compiled: those events in this thread since the last reset (``_compile``)
 
 
 def _on_event(event: str, **_) -> None:
@@ -49,20 +51,47 @@ def _on_event(event: str, **_) -> None:
         _here.hit = True
 
 
+def _on_duration(event: str, duration: float, **_) -> None:
+    if event == _COMPILED:
+        _here.compiled = True
+
+
 @functools.cache
 def _listen() -> None:
     import jax
 
     jax.monitoring.register_event_listener(_on_event)
+    jax.monitoring.register_event_duration_secs_listener(_on_duration)
 
 
-@functools.cache
-def source_digest() -> str:
-    """SHA-256 of every omnijax module's path and bytes (read once per process)."""
-    h = hashlib.sha256()
+def _digest() -> str | None:
+    """SHA-256 of every omnijax module's path and bytes; None where there are no sources to read."""
+    h, n = hashlib.sha256(), 0
     for path in sorted(_PACKAGE.rglob("*.py")):
         h.update(str(path.relative_to(_PACKAGE)).encode() + b"\0" + path.read_bytes() + b"\0")
-    return h.hexdigest()
+        n += 1
+    return h.hexdigest() if n else None
+
+
+_SOURCE = _digest()  # read at import, as the code this process runs was: a later edit does not change it
+
+
+def source_digest() -> str | None:
+    """The digest of omnijax's source as this process imported it (None: the store is off)."""
+    return _SOURCE
+
+
+def settings() -> tuple:
+    """The jax settings a trace depends on, with their values here (in this thread's contexts)."""
+    import jax
+
+    try:
+        from jax._src.config import trace_context_names
+
+        names = tuple(n for n in trace_context_names() if n.startswith("jax_"))
+    except (ImportError, AttributeError):
+        names = SETTINGS
+    return tuple((n, str(getattr(jax.config, n, None))) for n in names)
 
 
 def signature(args) -> str:
@@ -94,9 +123,8 @@ def key(static: str, sig: str) -> str:
     import jaxlib
     import numpy as np
 
-    settings = tuple((s, str(getattr(jax.config, s, None))) for s in SETTINGS)
-    parts = (FORMAT, jax.__version__, jaxlib.__version__, np.__version__, os.environ.get("XLA_FLAGS", ""), settings,
-             host(), source_digest(), static, sig)
+    parts = (FORMAT, jax.__version__, jaxlib.__version__, np.__version__, _XLA_FLAGS, settings(), host(),
+             source_digest(), static, sig)
     return hashlib.sha256(repr(parts).encode()).hexdigest()
 
 
@@ -111,16 +139,18 @@ class Program:
         self._lock = threading.Lock()
 
     def __getattr__(self, name):
-        return getattr(self.fn, name)
+        fn = self.__dict__.get("fn")
+        if fn is None or name.startswith("__"):
+            raise AttributeError(name)
+        return getattr(fn, name)
 
     def __call__(self, *args):
         folder = cache.ensure()
-        if folder is None or not self.own_code():
+        if folder is None or source_digest() is None or not self.own_code():
             return self.fn(*args)
-        sig = signature(args)
-        path = folder / (key(self.static, sig) + SUFFIX)
-        with self._lock:
-            exe = self._loaded.get(sig)
+        path = folder / (key(self.static, signature(args)) + SUFFIX)
+        with self._lock:  # keyed on everything the trace depends on (x64 and the other settings too)
+            exe = self._loaded.get(path.name)
             if exe is None:
                 exe = self._load(path)
                 if exe is not None:  # its first call tells whether it runs
@@ -131,9 +161,9 @@ class Program:
                     except Exception:  # noqa: BLE001  (an executable that cannot run here: compile it again)
                         path.unlink(missing_ok=True)
                     else:
-                        self._loaded[sig] = exe
+                        self._loaded[path.name] = exe
                         return out
-                exe = self._loaded[sig] = self._compile(path, args)
+                exe = self._loaded[path.name] = self._compile(path, args)
         return exe(*args)
 
     def _load(self, path: Path):
@@ -150,17 +180,20 @@ class Program:
         except Exception:  # noqa: BLE001  (a truncated or foreign file: removed, the program compiled instead)
             path.unlink(missing_ok=True)
             return None
-        os.utime(path)  # recently used
+        try:
+            os.utime(path)  # recently used
+        except OSError:  # removed meanwhile by another process's eviction: loaded all the same
+            pass
         return exe
 
     def _compile(self, path: Path, args):
-        """Compile for ``args`` (jax's cache may have it); store the executable if XLA compiled it now."""
+        """Compile for ``args`` (jax's caches may have it); store the executable if XLA compiled it now."""
         from jax.experimental.serialize_executable import serialize
 
         _listen()
-        _here.hit = False
+        _here.hit = _here.compiled = False
         exe = self.fn.lower(*args).compile()
-        if not _here.hit:
+        if _here.compiled and not _here.hit:  # not jit's copy in memory, nor jax's from disk
             try:
                 _store(path, pickle.dumps(serialize(exe)))
             except Exception:  # noqa: BLE001  (a full disk or an executable jax cannot serialize costs time, not a run)

@@ -16,6 +16,7 @@ import numpy as np
 from jax.sharding import Mesh, PartitionSpec as P
 
 from . import cache, chunks, compiled, control, defaults as D, executables, metrics, perturbations
+from .configs import Configuration
 from .metrics import DECIDABLE
 from .rollout import CellInputs, Sim, compaction_windows, rollout_batch, span, structure
 
@@ -33,15 +34,17 @@ def _program(sim: Sim, devices: tuple) -> Callable:
     mesh = Mesh(np.array(devices), ("d",))
     fn = jax.shard_map(per_device, mesh=mesh, in_specs=(P(), P("d"), P("d"), P(), P("d"), P("d")), out_specs=P("d"),
                        check_vma=False)
-    static = repr((sim, [(d.platform, d.id, d.device_kind) for d in devices]))
-    return executables.Program(compiled.jit(fn, devices[0].platform), static, devices, own_code)
+    platform = devices[0].platform
+    static = repr((sim, [(d.platform, d.id, d.device_kind) for d in devices], compiled.options(platform)))
+    own = own_code if type(sim.cfg) is Configuration else lambda: False  # a subclass may bring methods
+    return executables.Program(compiled.jit(fn, platform), static, devices, own)
 
 
 def own_code() -> bool:
     """Whether a rollout runs omnijax's code alone: no registered metric, perturbation kind or
     controller from elsewhere (``executables``: the key covers omnijax's source only)."""
     return (not metrics.EXTRA and perturbations.NAMES == perturbations.BUILT_IN
-            and all(m.__name__.startswith("omnijax.") for m in control.CONTROLLERS.values()))
+            and control.CONTROLLERS == control.BUILT_IN)
 
 
 def _chunk_fn(sim: Sim, devices: tuple) -> Callable:

@@ -3,6 +3,7 @@ numbers traced (``rollout.Span``), programs compiled ahead on spare threads, and
 compilation cache on by default (``omnijax.cache``)."""
 import os
 import stat
+import types
 
 import jax
 import numpy as np
@@ -150,8 +151,9 @@ def test_a_later_process_loads_the_compiled_program_instead_of_tracing_it(fresh_
     compiled again; after an edit of omnijax (another source digest) the program is traced, and,
     coming from jax's cache, not stored; a rollout that runs code from outside omnijax never uses
     the store."""
-    from omnijax import compiled, control, executables, metrics, runner
+    from omnijax import compiled, control, executables, metrics, precision, runner
 
+    monkeypatch.setattr(cache, "MIN_COMPILE_S", 0.0)  # jax keeps every program, however fast this host compiles
     sim = setup.make_sim("hedral", "smc", duration=0.2, eval_start=0.0)
     cell = setup.make_inputs(sim, perturbations_spec=["mass"])
 
@@ -192,9 +194,18 @@ def test_a_later_process_loads_the_compiled_program_instead_of_tracing_it(fresh_
     assert n == 1 and stored() == []
     same(first, rows)
     assert runner.own_code()
-    monkeypatch.setitem(metrics.EXTRA, "mine", object())
-    assert not runner.own_code()
-    monkeypatch.delitem(metrics.EXTRA, "mine")
-    monkeypatch.setitem(control.CONTROLLERS, "mine", type("Module", (), {"__name__": "mypkg.controller"}))
-    assert not runner.own_code()
+    with monkeypatch.context() as m:
+        m.setitem(metrics.EXTRA, "mine", object())
+        assert not runner.own_code()
+    with monkeypatch.context() as m:
+        m.setitem(control.CONTROLLERS, "smc", control.CONTROLLERS["pid"])  # a controller replaced
+        assert not runner.own_code()
+    with monkeypatch.context() as m:
+        m.setitem(control.CONTROLLERS, "pd", types.SimpleNamespace())  # docs/EXTENDING.md's kind of module
+        assert not runner.own_code()
+    assert runner.own_code()
+    on = jax.config.jax_enable_x64
+    with precision.x64(not on):  # the same arguments traced under other settings: another key
+        other = executables.key("sim", "args")
+    assert other != executables.key("sim", "args")
     compiled.clear()

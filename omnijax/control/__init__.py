@@ -60,6 +60,7 @@ for _info in pkgutil.iter_modules(__path__):  # every module of this package tha
     _mod = importlib.import_module(f"{__name__}.{_info.name}")
     if hasattr(_mod, "ROBUST_GAIN"):
         register(_info.name, _mod)
+BUILT_IN = dict(CONTROLLERS)  # this package's own (``runner.own_code``: a registered one is someone else's code)
 
 
 def get_controller(kind: str):
