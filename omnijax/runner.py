@@ -34,8 +34,14 @@ def _program(sim: Sim, devices: tuple) -> Callable:
     mesh = Mesh(np.array(devices), ("d",))
     fn = jax.shard_map(per_device, mesh=mesh, in_specs=(P(), P("d"), P("d"), P(), P("d"), P("d")), out_specs=P("d"),
                        check_vma=False)
+    return kept(fn, sim, devices)
+
+
+def kept(fn: Callable, sim: Sim, devices: tuple, what: str = "chunk") -> executables.Program:
+    """``compiled.jit(fn)`` for ``devices``, its executables kept on disk (``omnijax.executables``)
+    under ``what``, ``sim`` (static), the devices and the compile options."""
     platform = devices[0].platform
-    static = repr((sim, [(d.platform, d.id, d.device_kind) for d in devices], compiled.options(platform)))
+    static = repr((what, sim, [(d.platform, d.id, d.device_kind) for d in devices], compiled.options(platform)))
     own = own_code if type(sim.cfg) is Configuration else lambda: False  # a subclass may bring methods
     return executables.Program(compiled.jit(fn, platform), static, devices, own)
 

@@ -108,12 +108,14 @@ def _result(out, sampled, series, names, lane=None, attitude=D.ATTITUDE) -> Resu
 
 @compiled.cached
 def _flight(sim):
-    """The compiled, unbatched rollout of one static Sim (bounded cache: omnijax.compiled)."""
+    """The compiled, unbatched rollout of one static Sim on jit's default device (bounded cache:
+    omnijax.compiled), its executable kept on disk (``runner.kept``)."""
     import jax
 
-    from . import rollout
+    from . import rollout, runner
 
-    return compiled.jit(lambda inputs, kappa, key: rollout.rollout(sim, inputs, kappa, key), jax.default_backend())
+    return runner.kept(lambda inputs, kappa, key: rollout.rollout(sim, inputs, kappa, key), sim, (jax.devices()[0],),
+                       "flight")
 
 
 def _scope(cell: dict):

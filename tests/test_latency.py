@@ -209,3 +209,28 @@ def test_a_later_process_loads_the_compiled_program_instead_of_tracing_it(fresh_
         other = executables.key("sim", "args")
     assert other != executables.key("sim", "args")
     compiled.clear()
+
+
+def test_omnijax_simulate_loads_its_recorded_flight_too(fresh_cache, monkeypatch):
+    """``omnijax simulate``'s unbatched, recording program (``simulate._flight``) is kept as the
+    chunk programs are: a later process loads it without tracing and records the same flight."""
+    from omnijax import compiled, executables, simulate
+
+    monkeypatch.setattr(cache, "MIN_COMPILE_S", 0.0)
+    cell = simulate.cell_view(duration=0.1, perturbations_spec=["mass"], seed=2)
+    traces = []
+    trace = rollout.rollout
+    monkeypatch.setattr(rollout, "rollout", lambda *a: traces.append(1) or trace(*a))
+
+    def anew():
+        compiled.clear()
+        n = len(traces)
+        return simulate.fly(cell, draw=1), len(traces) - n
+
+    first, n = anew()
+    assert n == 1 and len(list(cache.folder().glob("*" + executables.SUFFIX))) == 1
+    again, n = anew()
+    assert n == 0  # loaded, not traced
+    np.testing.assert_array_equal(first.x, again.x)
+    np.testing.assert_equal((first.metrics, first.sampled), (again.metrics, again.sampled))
+    compiled.clear()
