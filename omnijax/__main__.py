@@ -1,5 +1,5 @@
 """``python -m omnijax COMMAND ...``: the same as ``omnijax COMMAND ...`` (``omnijax.cli``)."""
-from .cli import main
+from .cli import entry
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    entry()

@@ -279,5 +279,29 @@ def main(argv=None) -> int:
         return _fail(f"{type(err).__name__}: {err} (set OMNIJAX_DEBUG=1 for a traceback)", EXIT_FAILURE, as_json)
 
 
+def entry() -> None:
+    """The ``omnijax`` console script: ``main()``, its exit handlers (``atexit``) and output flushed,
+    then an immediate exit. Everything a command writes is closed by then; what the interpreter's
+    teardown would still do (freeing XLA's client and compiled code: ~0.4 s on the 2-core EPYC, a
+    tenth of a warm ``sweeps/quick.yaml``) is left to the operating system."""
+    import atexit
+
+    try:
+        code = main()
+    except SystemExit as stop:  # argparse: --help, --version, a usage error (already printed)
+        code = stop.code
+    if not isinstance(code, int):
+        if code is not None:
+            print(code, file=sys.stderr)
+        code = EXIT_OK if code is None else EXIT_FAILURE
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # closed, or a broken pipe
+            pass
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

@@ -327,3 +327,22 @@ def test_readme_commands_are_what_ci_runs():
     for c in commands:
         assert c in ci, f".ci/run does not run the README's command {c!r}"
     assert "crazyflow" not in commands[1]
+
+
+def test_the_console_script_exits_with_mains_status_its_output_flushed(tmp_path):
+    """``cli.entry`` (the ``omnijax`` script) ends the process right after ``main``, without the
+    interpreter's teardown: its exit status is main's (and argparse's), what it printed arrives
+    (buffered stdout into a pipe), and registered exit handlers still run."""
+    prog = ("import atexit, sys; atexit.register(lambda: print('handlers ran', file=sys.stderr)); "
+            "sys.argv = ['omnijax'] + sys.argv[1:]; from omnijax.cli import entry; entry()")
+
+    def run(*argv):
+        return subprocess.run([sys.executable, "-c", prog, *argv], capture_output=True, text=True, timeout=300,
+                              cwd=tmp_path)
+
+    ok = run("validate", str(ROOT / "sweeps" / "quick.yaml"), "--json")
+    assert ok.returncode == cli.EXIT_OK and json.loads(ok.stdout)["ok"] is True and "handlers ran" in ok.stderr
+    bad = run("validate", "missing.yaml")
+    assert bad.returncode == cli.EXIT_FAILURE and "missing.yaml" in bad.stderr and "handlers ran" in bad.stderr
+    usage = run("frobnicate")
+    assert usage.returncode == cli.EXIT_USAGE and "invalid choice" in usage.stderr and "handlers ran" in usage.stderr
