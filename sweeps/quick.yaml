@@ -1,6 +1,6 @@
 # A quick robustness check: two airframes, SMC, maneuver 3, nominal against uncertain plant.
 # About 15 s on a 2-core CPU the first time, most of it XLA compiling two rollouts (one per
-# configuration), and 6-7 s after: the programs are kept in ~/.cache/omnijax (OMNIJAX_CACHE=0: off).
+# configuration), and about 4 s after: the programs are kept in ~/.cache/omnijax (OMNIJAX_CACHE=0: off).
 name: quick
 description: >
   Hedral and Tilt-Hedral with SMC on maneuver 3 for 10 s, nominal and with mass, inertia
