@@ -1,4 +1,6 @@
 """Issue 4: reproducible draws, perturbation kinds, disturbance process, failure as data, no recompilation."""
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -100,6 +102,13 @@ EXPECT = {
 }
 
 
+@functools.partial(jax.jit, static_argnums=(4, 5, 6))
+def sample(ps, nominal, limits, key, nu, dt, n_dist):
+    """``perturbations.sample`` as one program for every PerturbationSet (its arrays are traced):
+    called eagerly, each call compiled its conditionals and small operations anew."""
+    return perturbations.sample(ps, nominal, limits, key, nu, dt, n_dist)
+
+
 def flat_draw(d):
     out = {}
     for name, part in (("plant", d.plant), ("nominal", d.nominal), ("act", d.act)):
@@ -115,8 +124,8 @@ def test_each_kind_changes_what_it_should(kind):
     key = perturbations.draw_key(0, 3)
     ps0 = perturbations.build([], F64)
     ps1 = perturbations.build([kind], F64)
-    base = flat_draw(perturbations.sample(ps0, nominal, lim, key, 8, 1e-3, 50)[0])
-    pert = flat_draw(perturbations.sample(ps1, nominal, lim, key, 8, 1e-3, 50)[0])
+    base = flat_draw(sample(ps0, nominal, lim, key, 8, 1e-3, 50)[0])
+    pert = flat_draw(sample(ps1, nominal, lim, key, 8, 1e-3, 50)[0])
     changed = {k for k in base if not np.array_equal(base[k], pert[k])}
     assert changed == EXPECT[kind]
     # the controller never sees the plant's mass, inertia, k_f, J_r
@@ -127,7 +136,7 @@ def test_each_kind_changes_what_it_should(kind):
 def test_paper_magnitudes():
     nominal = default_params(F64)
     lim = setup.default_limits(setup.make_sim("hedral", "smc", 1.0, eval_start=0.0).cfg, dtype=F64)
-    d, vals = perturbations.sample(perturbations.build(ALL, F64), nominal, lim, perturbations.draw_key(0, 0), 8,
+    d, vals = sample(perturbations.build(ALL, F64), nominal, lim, perturbations.draw_key(0, 0), 8,
                                    1e-3, 50)
     assert float(d.plant.m) == pytest.approx(1.05)
     assert float(d.plant.k_f) == pytest.approx(6e-6 * 0.9)
@@ -221,11 +230,14 @@ def test_kinds_drawn_together_are_the_per_kind_draws(dtype):
     rows, direction = jax.jit(lambda k, q: perturbations._short(ps, k, q, 4))(key, q)
     i_cd = perturbations.INDEX["constant_disturbance"]
     np.testing.assert_array_equal(direction, jax.jit(lambda k: perturbations._direction(k, i_cd, 1, dtype))(key))
+    shapes = ((), (1, 2), (3,), (4,))
+    own = jax.jit(lambda k, q: {f"{name} {shape}": perturbations._draw(ps, perturbations.INDEX[name], k, shape,
+                                                                       q[perturbations.INDEX[name]])
+                                for name in perturbations.SHORT for shape in shapes})(key, q)  # one program
     for name in perturbations.SHORT:
-        i = perturbations.INDEX[name]
-        for shape in ((), (1, 2), (3,), (4,)):
+        for shape in shapes:
             n = int(np.prod(shape))
-            mag, sign = jax.jit(lambda k, q, i=i, shape=shape: perturbations._draw(ps, i, k, shape, q[i]))(key, q)
+            mag, sign = own[f"{name} {shape}"]
             np.testing.assert_array_equal(np.asarray(rows[name][0])[:n].reshape(shape), mag, err_msg=name)
             np.testing.assert_array_equal(np.asarray(rows[name][1])[:n].reshape(shape), sign, err_msg=name)
 
