@@ -184,7 +184,6 @@ def test_killed_sweep_resumes_to_the_same_rows(tmp_path):
     src = tmp_path / "kill.yaml"
     src.write_text(KILL)
     killed, whole = tmp_path / "killed", tmp_path / "whole"
-    ref = cli("sweep", str(src), "--out", str(whole), "--quiet")
     proc = cli("sweep", str(src), "--out", str(killed), "--quiet")
     t0 = time.monotonic()
     while not list((killed / "parts").glob("*.parquet")) and proc.poll() is None:
@@ -197,6 +196,7 @@ def test_killed_sweep_resumes_to_the_same_rows(tmp_path):
     assert 1 <= len(parts) < 20, f"{len(parts)} parts before the kill"
     for p in parts:
         pq.read_table(p)  # every part written is whole
+    ref = cli("sweep", str(src), "--out", str(whole), "--quiet")  # uninterrupted (its program from the cache)
     again = cli("sweep", str(src), "--out", str(killed), "--quiet")
     out, err = again.communicate(timeout=240)
     assert again.returncode == 1 and "--resume" in err and "Traceback" not in err, err  # refused: a runtime failure
