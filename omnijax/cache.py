@@ -6,7 +6,8 @@ convention), created readable by its user only (mode 0700). How big: one entry p
 (a rollout: a few hundred KB to a few MB), at most ``MAX_BYTES`` in all, the least recently
 used removed first (``jax_compilation_cache_max_size``). Off: ``OMNIJAX_CACHE=0`` in the environment,
 or ``omnijax.cache.disable()`` before the first flight. A cache folder the user has already given
-jax (``jax_compilation_cache_dir``) is left as it is. Clearing it: delete the folder.
+jax (``jax_compilation_cache_dir``) is left as it is. Clearing it: delete the folder. An entry that a
+killed process left half written is repaired when the cache is turned on (``repair``).
 """
 from __future__ import annotations
 
@@ -60,6 +61,7 @@ def ensure() -> Path | None:
             path.chmod(0o700)
     except OSError:
         return None  # an unwritable cache folder costs compile time, never a run
+    repair(path)
     jax.config.update("jax_compilation_cache_dir", str(path))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_S)
     jax.config.update("jax_compilation_cache_max_size", MAX_BYTES)
@@ -71,3 +73,27 @@ def ensure() -> Path | None:
         pass
     _state["folder"] = path
     return path
+
+
+def repair(path: Path) -> int:
+    """Give each entry of the cache folder that has no ``-atime`` file the oldest access time (0), under
+    jax's lock of the folder; returns how many. jax 0.10's size-capped cache reads every entry's
+    ``-atime`` before it writes one, so one entry left without it (a process killed between jax's two
+    writes of an entry) made every later write fail, silently but for a warning: the cache kept
+    serving what it held and stored nothing new (jax issue 39880, fixed upstream by PR 39883, as here:
+    a missing time reads as the oldest)."""
+    try:
+        import filelock
+    except ImportError:  # jax then keeps no size cap and reads no -atime files
+        return 0
+    fixed = 0
+    try:
+        with filelock.FileLock(path / ".lockfile", timeout=10):  # jax's LRUCache lock (jax/_src/lru_cache.py)
+            for entry in path.glob("*-cache"):
+                atime = entry.with_name(entry.name.removesuffix("-cache") + "-atime")
+                if not atime.exists():
+                    atime.write_bytes(bytes(8))
+                    fixed += 1
+    except OSError:  # the lock not had in 10 s (filelock.Timeout), or an unwritable folder: left as it is
+        pass
+    return fixed

@@ -4,6 +4,7 @@ compilation cache on by default (``omnijax.cache``)."""
 import os
 import stat
 import types
+import warnings
 
 import jax
 import numpy as np
@@ -234,3 +235,22 @@ def test_omnijax_simulate_loads_its_recorded_flight_too(fresh_cache, monkeypatch
     np.testing.assert_array_equal(first.x, again.x)
     np.testing.assert_equal((first.metrics, first.sampled), (again.metrics, again.sampled))
     compiled.clear()
+
+
+def test_an_entry_left_without_its_access_time_does_not_stop_the_cache(fresh_cache, monkeypatch):
+    """jax 0.10's size-capped cache reads every entry's ``-atime`` before it writes one, so one entry left
+    without it (a process killed between jax's two writes) made every later write fail (checked: with
+    such a file and no repair, jax stored nothing and warned). ``cache.ensure`` gives it the oldest access
+    time, and the next program is stored, without a warning."""
+    folder = fresh_cache / "xdg" / "omnijax"
+    folder.mkdir(parents=True)
+    (folder / "jit_killed-0123-cache").write_bytes(b"half an entry")
+    monkeypatch.setattr(cache, "MIN_COMPILE_S", 0.0)
+    assert cache.ensure() == folder
+    assert (folder / "jit_killed-0123-atime").read_bytes() == bytes(8)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # jax's "Error writing persistent compilation cache entry"
+        jax.jit(lambda x: x * 1.2345 + 6.789)(np.ones(3, np.float32)).block_until_ready()
+    stored = {p.name for p in folder.glob("*-cache")} - {"jit_killed-0123-cache"}
+    assert stored and all((folder / (n.removesuffix("-cache") + "-atime")).exists() for n in stored)
+    assert cache.repair(folder) == 0  # nothing left to repair
