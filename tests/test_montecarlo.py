@@ -136,8 +136,7 @@ def test_each_kind_changes_what_it_should(kind):
 def test_paper_magnitudes():
     nominal = default_params(F64)
     lim = setup.default_limits(setup.make_sim("hedral", "smc", 1.0, eval_start=0.0).cfg, dtype=F64)
-    d, vals = sample(perturbations.build(ALL, F64), nominal, lim, perturbations.draw_key(0, 0), 8,
-                                   1e-3, 50)
+    d, vals = sample(perturbations.build(ALL, F64), nominal, lim, perturbations.draw_key(0, 0), 8, 1e-3, 50)
     assert float(d.plant.m) == pytest.approx(1.05)
     assert float(d.plant.k_f) == pytest.approx(6e-6 * 0.9)
     np.testing.assert_allclose(d.plant.J, np.array([10e-3, 10e-3, 17e-3]) * 1.2)
