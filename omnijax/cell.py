@@ -208,7 +208,7 @@ def check(settings: dict | Cell):
 
 def structure(settings: dict | Cell):
     """The static part of a cell's Sim with its numbers zeroed (``rollout.structure``): cells with
-    equal ones fly the same compiled programs, whatever their durations, windows and rates. Only
+    equal ones fly the same compiled programs, whatever their durations, windows, rates and step sizes. Only
     the Sim is built (``engine.build_sim``): no inputs, so ``check`` is what validates a cell."""
     from . import engine
     from .rollout import structure as of

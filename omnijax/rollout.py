@@ -57,10 +57,11 @@ from .params import Params
 
 class Sim(NamedTuple):
     """The flight's settings. What changes the program's structure is static (airframe, controller,
-    allocation, attitude, recording, the step sizes, the capacities ``block_steps``, ``n_dist_max``
-    and ``max_delay``); the numbers ``Span`` holds (step counts, the window, the disturbance rate)
-    are traced from ``CellInputs.span``: ``structure(sim)`` is the key a compiled rollout is kept
-    on, so another duration flies the same program."""
+    allocation, attitude, recording, the plant steps per control step ``n_sub``, the capacities
+    ``block_steps``, ``n_dist_max`` and ``max_delay``); the numbers ``Span`` holds (step counts, the
+    window, the disturbance rate, the step sizes) are traced from ``CellInputs.span``:
+    ``structure(sim)`` is the key a compiled rollout is kept on, so another duration or step size
+    flies the same program."""
 
     cfg: Configuration
     controller: str  # 'smc' | 'pid'
@@ -113,13 +114,15 @@ class Span(NamedTuple):
     duration: jnp.ndarray  # s, n_steps dt_c
     window: jnp.ndarray  # s, length of the evaluation window
     dist_dt: jnp.ndarray  # s, dt dist_every
+    dt: jnp.ndarray  # s, plant (RK4) step
+    dt_c: jnp.ndarray  # s, control period, dt n_sub
 
 
 def span(sim: Sim, dtype=None) -> Span:
     """The numbers of ``sim`` (Python scalars; arrays of ``dtype`` for the floats and int32 for the
     counts where ``dtype`` is given, as ``setup.make_inputs`` puts them in the cell)."""
     vals = Span(sim.n_steps, sim.eval_start, sim.dist_every, sim.duration, (sim.n_steps - sim.eval_start) * sim.dt_c,
-                sim.dt * sim.dist_every)
+                sim.dt * sim.dist_every, sim.dt, sim.dt_c)
     if dtype is None:
         return vals
     return Span(*(jnp.asarray(v, jnp.int32) for v in vals[:3]), *(jnp.asarray(v, dtype) for v in vals[3:]))
@@ -130,7 +133,7 @@ def structure(sim: Sim) -> Sim:
     (they come from the cell). A recording Sim keeps them (the series' length is a shape)."""
     if sim.record:
         return sim
-    return sim._replace(n_steps=0, eval_start=0, dist_every=0, n_dist_max=seq_len(sim))
+    return sim._replace(n_steps=0, eval_start=0, dist_every=0, dt=0.0, n_dist_max=seq_len(sim))
 
 
 def seq_len(sim: Sim) -> int:
@@ -342,9 +345,9 @@ class Lane(NamedTuple):
 def prepare(sim: Sim, cell: CellInputs, kappa, key, quantiles=None, bounds=None):
     """(Lane, initial Carry, sampled values dict) of one draw (``rollout``'s arguments)."""
     cfg, nu, f = sim.cfg, sim.cfg.nv, cell.nominal.m.dtype
-    dt_c = jnp.asarray(sim.dt_c, f)
     sp = numbers(sim, cell)
-    draw, sampled = perturbations.sample(cell.pert, cell.nominal, cell.limits, key, nu, sim.dt, seq_len(sim),
+    dt_c = jnp.asarray(sp.dt_c, f)
+    draw, sampled = perturbations.sample(cell.pert, cell.nominal, cell.limits, key, nu, sp.dt, seq_len(sim),
                                          sp.dist_dt, quantiles, cfg.n_rotors,
                                          (sp.n_steps * sim.n_sub + sp.dist_every - 1) // sp.dist_every,
                                          sim.sequences)
@@ -369,7 +372,7 @@ def prepare(sim: Sim, cell: CellInputs, kappa, key, quantiles=None, bounds=None)
     bounds = jnp.full(len(metrics.DECIDABLE), jnp.inf, f) if bounds is None else jnp.asarray(bounds, f)
     Gb = configs.G_b_entries(cfg, draw.plant)
     # The actuators' constants for the path the cell takes (``actuator_stage``): the lag's, or per channel.
-    lag = actuators.lag_constants(draw.act, jnp.asarray(sim.dt, f)) if sim.actuator_dynamics else None
+    lag = actuators.lag_constants(draw.act, jnp.asarray(sp.dt, f)) if sim.actuator_dynamics else None
     act_ch = None if sim.actuator_dynamics else actuators.channels(draw.act)
     lane = Lane(draw, model, Gb, act_ch, lag, bounds + DECIDE_MARGIN * jnp.abs(bounds),
                 A.singular(sim.attitude, cell.crit.min_cos_theta, x0))
@@ -379,7 +382,7 @@ def prepare(sim: Sim, cell: CellInputs, kappa, key, quantiles=None, bounds=None)
 def control_step(sim: Sim, cell: CellInputs, lane: Lane, c: Carry, k):
     """One control step k of one draw: (next Carry, time-series sample or None)."""
     cfg, f, draw, crit, sp = sim.cfg, cell.nominal.m.dtype, lane.draw, cell.crit, numbers(sim, cell)
-    dt, dt_c = jnp.asarray(sim.dt, f), jnp.asarray(sim.dt_c, f)
+    dt, dt_c = jnp.asarray(sp.dt, f), jnp.asarray(sp.dt_c, f)
 
     def plant_step(state, j):
         x, act, acc, u_cmd, h_last, sat_any = state

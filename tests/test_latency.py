@@ -20,11 +20,12 @@ SWEEP = dict(name="latency", seed=3, draws=4, chunk=4,
 
 
 def test_another_duration_window_and_draws_compile_nothing(max_traces):
-    """The second run changes sim.duration, sim.eval_start and draws: it traces (so compiles)
-    neither the prelude nor the flight again, and its rows are those of the new numbers."""
+    """The second run changes sim.duration, sim.eval_start, the step sizes and draws: it traces (so
+    compiles) neither the prelude nor the flight again, and its rows are those of the new numbers."""
     max_traces(1)  # one trace of each program, in the first run's compile-ahead thread
     first = omnijax.run(SWEEP, progress=False)
-    second = omnijax.run(SWEEP, progress=False, **{"sim.duration": 0.5, "sim.eval_start": 0.1, "draws": 8})
+    second = omnijax.run(SWEEP, progress=False, **{"sim.duration": 0.5, "sim.eval_start": 0.1, "sim.dt": 1e-3,
+                                                   "sim.control_dt": 1e-3, "draws": 8})
     assert len(first) == 2 * 4 and len(second) == 2 * 8
     for df, duration in ((first, 0.3), (second, 0.5)):
         ok = df[df.status_name == "ok"]
@@ -40,6 +41,11 @@ def test_the_structure_ignores_the_numbers_and_keeps_what_shapes_the_program():
     long = setup.make_sim("hedral", "smc", duration=9.0, eval_start=2.0, disturbance_rate_hz=50.0, sequences=False)
     assert rollout.structure(short) == rollout.structure(long)
     assert rollout.span(short) != rollout.span(long)
+    # The step sizes are numbers too; the plant steps per control step (a loop's length) are not.
+    coarse = setup.make_sim("hedral", "smc", duration=0.3, dt=2e-3, control_dt=2e-3, eval_start=0.0, sequences=False)
+    assert rollout.structure(coarse) == rollout.structure(short) and rollout.span(coarse) != rollout.span(short)
+    assert rollout.structure(setup.make_sim("hedral", "smc", duration=0.3, dt=1e-3, control_dt=2e-3, eval_start=0.0,
+                                            sequences=False)) != rollout.structure(short)
     # With a disturbance sequence its capacity is static: flights within one power of two share it.
     windy = [setup.make_sim("hedral", "smc", duration=d, eval_start=0.0, sequences=True) for d in (0.3, 0.6, 9.0)]
     assert rollout.structure(windy[0]) == rollout.structure(windy[1]) != rollout.structure(windy[2])
