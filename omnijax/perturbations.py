@@ -449,11 +449,12 @@ class Draw(NamedTuple):
     M_d: jnp.ndarray  # (3,) external torque on the body, body axes, N m
 
 
-def sample(ps: PerturbationSet, nominal: Params, limits, key, nu: int, dt: float, n_dist: int, dist_dt=None,
+def sample(ps: PerturbationSet, nominal: Params, limits, key, nu: int, dt, n_dist: int, dist_dt=None,
            q=None, n_rotors: int = 4, n_used=None, sequences: bool = True):
     """One draw: (Draw, dict of the sampled physical values). ``limits`` = (lo, hi) (nu,), the
     first ``n_rotors`` inputs rotor speeds and the rest servo angles; ``q`` (K,) quantiles of the
-    magnitudes (NaN: random), see ``_sample``. ``n_dist`` is the sequences' length (a
+    magnitudes (NaN: random), see ``_sample``. ``dt`` (s): the plant step, a float or a traced scalar
+    (``rollout.Span.dt``). ``n_dist`` is the sequences' length (a
     capacity, static); ``n_used`` (traced; None: ``n_dist``) how many of their values the flight reads,
     over which the sampled means are taken. ``sequences`` (static) False: no kind of the cell draws
     a sequence (``has_sequences``), so none is built (zeros, as an off kind gives): their code is
