@@ -47,7 +47,7 @@ study = {
     "name": "tutorial",
     "seed": 0,
     "draws": 8 if SMALL else 64,
-    "chunk": 8 if SMALL else 32,
+    "chunk": 4 if SMALL else 32,
     "sim": {"duration": 1.0 if SMALL else 10.0, "dt": 2.0e-3, "eval_start": 0.5 if SMALL else 2.0},
     "grid": {
         "config": ["hedral"] if SMALL else ["hedral", "tilt_hedral"],

@@ -57,16 +57,16 @@ from .params import Params
 
 class Sim(NamedTuple):
     """The flight's settings. What changes the program's structure is static (airframe, controller,
-    allocation, attitude, recording, the plant steps per control step ``n_sub``, the capacities
-    ``block_steps``, ``n_dist_max`` and ``max_delay``); the numbers ``Span`` holds (step counts, the
-    window, the disturbance rate, the step sizes) are traced from ``CellInputs.span``:
-    ``structure(sim)`` is the key a compiled rollout is kept on, so another duration or step size
-    flies the same program."""
+    allocation, attitude, recording, whether a control step holds one plant step or several, the
+    capacities ``block_steps``, ``n_dist_max`` and ``max_delay``); the numbers ``Span`` holds (step
+    counts, the window, the disturbance rate, the step sizes, the plant steps per control step) are
+    traced from ``CellInputs.span``: ``structure(sim)`` is the key a compiled rollout is kept on, so
+    another duration or step size flies the same program."""
 
     cfg: Configuration
     controller: str  # 'smc' | 'pid'
     dt: float  # s, plant (RK4) step
-    n_sub: int  # plant steps per control step (zero-order hold)
+    n_sub: int  # plant steps per control step (zero-order hold; ``structure``: 1, or 0 for several, counted by Span)
     n_steps: int  # control steps
     eval_start: int  # first control step of the evaluation window
     dist_every: int  # plant steps per update of the random disturbance
@@ -111,6 +111,7 @@ class Span(NamedTuple):
     n_steps: jnp.ndarray  # int32, control steps
     eval_start: jnp.ndarray  # int32, first control step of the evaluation window
     dist_every: jnp.ndarray  # int32, plant steps per update of the random disturbance
+    n_sub: jnp.ndarray  # int32, plant steps per control step
     duration: jnp.ndarray  # s, n_steps dt_c
     window: jnp.ndarray  # s, length of the evaluation window
     dist_dt: jnp.ndarray  # s, dt dist_every
@@ -121,19 +122,21 @@ class Span(NamedTuple):
 def span(sim: Sim, dtype=None) -> Span:
     """The numbers of ``sim`` (Python scalars; arrays of ``dtype`` for the floats and int32 for the
     counts where ``dtype`` is given, as ``setup.make_inputs`` puts them in the cell)."""
-    vals = Span(sim.n_steps, sim.eval_start, sim.dist_every, sim.duration, (sim.n_steps - sim.eval_start) * sim.dt_c,
-                sim.dt * sim.dist_every, sim.dt, sim.dt_c)
+    vals = Span(sim.n_steps, sim.eval_start, sim.dist_every, sim.n_sub, sim.duration,
+                (sim.n_steps - sim.eval_start) * sim.dt_c, sim.dt * sim.dist_every, sim.dt, sim.dt_c)
     if dtype is None:
         return vals
-    return Span(*(jnp.asarray(v, jnp.int32) for v in vals[:3]), *(jnp.asarray(v, dtype) for v in vals[3:]))
+    return Span(*(jnp.asarray(v, jnp.int32) for v in vals[:4]), *(jnp.asarray(v, dtype) for v in vals[4:]))
 
 
 def structure(sim: Sim) -> Sim:
     """The static part of ``sim``, on which compiled rollouts are kept: its ``Span`` numbers zeroed
-    (they come from the cell). A recording Sim keeps them (the series' length is a shape)."""
+    (they come from the cell), ``n_sub`` kept only as one plant step per control step or several
+    (0: a loop of traced length). A recording Sim keeps them (the series' length is a shape)."""
     if sim.record:
         return sim
-    return sim._replace(n_steps=0, eval_start=0, dist_every=0, dt=0.0, n_dist_max=seq_len(sim))
+    return sim._replace(n_steps=0, eval_start=0, dist_every=0, dt=0.0, n_dist_max=seq_len(sim),
+                        n_sub=1 if sim.n_sub == 1 else 0)
 
 
 def seq_len(sim: Sim) -> int:
@@ -166,8 +169,10 @@ COMPACT_MIN_BATCH = 128
 
 
 def numbers(sim: Sim, cell: CellInputs) -> Span:
-    """The flight's numbers: the cell's traced ``span``, or the Sim's own (constants)."""
-    return span(sim) if cell.span is None else cell.span
+    """The flight's numbers: the cell's traced ``span``, or the Sim's own (constants). One plant
+    step per control step stays a constant (``structure``)."""
+    sp = span(sim) if cell.span is None else cell.span
+    return sp._replace(n_sub=1) if sim.n_sub == 1 else sp
 
 
 def disturbance(sim: Sim, sp: Span, draw: perturbations.Draw, j):
@@ -349,7 +354,7 @@ def prepare(sim: Sim, cell: CellInputs, kappa, key, quantiles=None, bounds=None)
     dt_c = jnp.asarray(sp.dt_c, f)
     draw, sampled = perturbations.sample(cell.pert, cell.nominal, cell.limits, key, nu, sp.dt, seq_len(sim),
                                          sp.dist_dt, quantiles, cfg.n_rotors,
-                                         (sp.n_steps * sim.n_sub + sp.dist_every - 1) // sp.dist_every,
+                                         (sp.n_steps * sp.n_sub + sp.dist_every - 1) // sp.dist_every,
                                          sim.sequences)
     rg = control.robust_gain(sim.controller)  # the gain kappa scales (None: kappa does nothing)
     gains = cell.gains if rg is None else cell.gains._replace(**{rg: getattr(cell.gains, rg) * gain_scale(kappa, f)})
@@ -405,8 +410,16 @@ def control_step(sim: Sim, cell: CellInputs, lane: Lane, c: Carry, k):
     cstate, u_cmd, lim = control_stage(sim, lane.model, c, ref, dt_c)
     step = metrics.Step(t, x_vec, ref[0], u_cmd, alive.astype(f), in_win.astype(f), dt_c)
     acc = control_metrics_stage(c.acc, k, t, dt_c, in_win, alive, e_p, e_o, out_band, u_cmd, c.u_prev, lim, step)
-    (x, act, acc, _, h_last, sat), u_app = jax.lax.scan(
-        plant_step, (c.x, c.act, acc, u_cmd, c.h_last, jnp.bool_(False)), k * sim.n_sub + jnp.arange(sim.n_sub))
+    plant0 = (c.x, c.act, acc, u_cmd, c.h_last, jnp.bool_(False))
+    if sim.n_sub == 1:
+        (x, act, acc, _, h_last, sat), u_app = jax.lax.scan(plant_step, plant0, k * sim.n_sub + jnp.arange(1))
+    else:  # a loop of traced length: the plant steps per control step are a number (``structure``)
+        def sub(i, s):
+            state, u = plant_step(s[0], k * sp.n_sub + i)
+            return state, (s[1] if u is None else u[None])
+
+        (x, act, acc, _, h_last, sat), u_app = jax.lax.fori_loop(
+            0, sp.n_sub, sub, (plant0, jnp.zeros((1, cfg.nv), f) if sim.record else None))
     # A failed draw keeps its last good state and metrics.
     status = failure_stage(crit, lane.singular0 & (k == 0), jnp.stack(x), ref[0], u_cmd, alive, c.status,
                            sim.attitude)
@@ -420,9 +433,8 @@ def control_step(sim: Sim, cell: CellInputs, lane: Lane, c: Carry, k):
 
 def blocks(sim: Sim, n_steps):
     """(control steps per block, number of blocks) of the time loop: blocks of ``sim.block_steps``
-    (static: ``setup.make_sim`` takes ``BLOCK_STEPS``, or the power of two at or above a shorter
-    flight), as many as cover ``n_steps`` (traced or not); the last block stops at the flight's end
-    (``run_block``)."""
+    (static: ``setup.make_sim`` takes ``BLOCK_STEPS`` for every flight), as many as cover ``n_steps``
+    (traced or not); the last block stops at the flight's end (``run_block``)."""
     b = sim.block_steps
     return b, (n_steps + b - 1) // b
 
@@ -446,7 +458,7 @@ def undecided(sim: Sim, cell: CellInputs, lane: Lane, c: Carry, b):
     on a ``metrics.DECIDABLE`` column has passed its limit."""
     sp = numbers(sim, cell)
     low = metrics.lower_bounds(c.acc, cell.nominal, sp.duration, sp.window, sp.n_steps - sp.eval_start,
-                               sp.n_steps * sim.n_sub, sim.cfg.n_rotors)
+                               sp.n_steps * sp.n_sub, sim.cfg.n_rotors)
     return (b < blocks(sim, sp.n_steps)[1]) & (c.status == metrics.OK) & ~jnp.any(low > lane.limit)
 
 

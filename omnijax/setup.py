@@ -26,8 +26,9 @@ def make_sim(config, controller, duration=D.DURATION, dt=D.DT, control_dt=D.CONT
     lag or rate limit (``perturbations.actuator_dynamics``), so the rollout skips their solution;
     ``sequences``: a kind may draw a disturbance sequence (``perturbations.has_sequences``; False,
     the default: the program holds no sequence code, and ``make_inputs`` refuses such a kind).
-    The capacities (``max_delay``, the disturbance sequence, the block length) are rounded up to
-    powers of two (``capacity``), so that flights of other lengths and delays share a program."""
+    The capacities (``max_delay``, the disturbance sequence) are rounded up to powers of two
+    (``capacity``), and every flight has blocks of ``BLOCK_STEPS`` (a shorter one flies one block,
+    idle past its end where it stops early), so that flights of other lengths and delays share a program."""
     cfg = configs.get_config(config) if isinstance(config, str) else config
     kind = control.get_controller(controller)
     configs.require_full_rank(cfg, f"the {kind} controller")
@@ -54,7 +55,7 @@ def make_sim(config, controller, duration=D.DURATION, dt=D.DT, control_dt=D.CONT
     return Sim(cfg, kind, float(dt), int(n_sub), int(n_steps), int(round(eval_start / control_dt)), int(dist_every),
                capacity(int(max_delay) + 1) - 1, bool(record), initial, allocation=control.get_allocation(allocation),
                early_stop=bool(early_stop), attitude=attitude, actuator_dynamics=bool(actuator_dynamics),
-               block_steps=min(BLOCK_STEPS, capacity(n_steps)),
+               block_steps=BLOCK_STEPS,
                n_dist_max=capacity(n_dist, MIN_SEQUENCE) if sequences else 1, sequences=bool(sequences))
 
 

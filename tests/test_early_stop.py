@@ -78,9 +78,10 @@ def test_the_last_blocks_tail_changes_nothing():
     without; draws that fly to the end (kappa 5) and draws that fail (kappa 1: the bldc_error
     draws diverge) both checked."""
     sim, inputs = engine.build({**CELL, "sim": {**CELL["sim"], "duration": 1.2, "eval_start": 0.2}})
-    # blocks of 90 steps: seven, the last with a tail of 30 steps past the flight; of 200: no tail
-    assert sim.n_steps == 600
-    statuses, blocks, tails = set(), (90, 200), {}
+    # blocks of 250 steps (every flight's, so the test above's programs): three, the last with a tail
+    # of 150 steps past the flight; of 200: no tail
+    assert sim.n_steps == 600 and sim.block_steps == rollout.BLOCK_STEPS == 250
+    statuses, blocks, tails = set(), (250, 200), {}
     for kappa in (1.0, 5.0):
         rows = {}
         for block in blocks:
@@ -94,7 +95,7 @@ def test_the_last_blocks_tail_changes_nothing():
         statuses |= set(ref["status"].tolist())
         for r in rows.values():
             assert_same(r, ref)
-    assert tails == {90: 30, 200: 0}
+    assert tails == {250: 150, 200: 0}
     assert metrics.OK in statuses and len(statuses) > 1, "the tail of a flying and of a failed draw both checked"
 
 

@@ -262,7 +262,8 @@ def test_failed_rows_have_no_whole_flight_metric():
     cell = {"config": "hedral", "controller": "smc", "maneuver": "m3", "seed": 1,
             "sim": {"duration": 6.0, "eval_start": 4.0}, "perturbations": ["bldc_error"]}
     sim, inputs = engine.build(cell)
-    df = engine.rows(cell, runner.run_draws(sim, inputs, 1, np.arange(4), kappa=[1.0, 10.0, 1.0, 10.0], chunk=4))
+    df = engine.rows(cell, runner.run_draws(sim, inputs, 1, np.arange(4), kappa=[1.0, 10.0, 1.0, 10.0],
+                                            chunk=16))  # padded (free): the chunk of test_falsify.py's program
     bad, good = df[df.status_name != "ok"], df[df.status_name == "ok"]
     assert len(bad) and len(good), df.status_name.value_counts()
     metric_cols = [c for c in metrics.WHOLE_FLIGHT if c in df]
@@ -371,7 +372,8 @@ def test_new_options_are_validated(spec, match):
 # -- initial state and anti-windup -----------------------------------------------------------
 
 def test_reference_start_has_no_transient():
-    ref = _run("hedral", [], "m3", draws=8, eval_start=0.0, initial="reference")
+    # The draws (one flight, repeated) as in the tests above, so that each start shares their program.
+    ref = _run("hedral", [], "m3", draws=4, eval_start=0.0, initial="reference")
     rest = _run("hedral", [], "m3", draws=8, eval_start=0.0, initial="rest")
     assert ref["max_pos"][0] < 1e-4 < 0.01 < rest["max_pos"][0]
 

@@ -41,11 +41,14 @@ def test_the_structure_ignores_the_numbers_and_keeps_what_shapes_the_program():
     long = setup.make_sim("hedral", "smc", duration=9.0, eval_start=2.0, disturbance_rate_hz=50.0, sequences=False)
     assert rollout.structure(short) == rollout.structure(long)
     assert rollout.span(short) != rollout.span(long)
-    # The step sizes are numbers too; the plant steps per control step (a loop's length) are not.
+    # The step sizes are numbers too, and so are the plant steps per control step where there are
+    # several (a loop of traced length); one plant step per control step is a structure of its own.
     coarse = setup.make_sim("hedral", "smc", duration=0.3, dt=2e-3, control_dt=2e-3, eval_start=0.0, sequences=False)
     assert rollout.structure(coarse) == rollout.structure(short) and rollout.span(coarse) != rollout.span(short)
-    assert rollout.structure(setup.make_sim("hedral", "smc", duration=0.3, dt=1e-3, control_dt=2e-3, eval_start=0.0,
-                                            sequences=False)) != rollout.structure(short)
+    sub = [setup.make_sim("hedral", "smc", duration=0.3, dt=dt, control_dt=2e-3, eval_start=0.0, sequences=False)
+           for dt in (1e-3, 2.5e-4)]
+    assert rollout.structure(sub[0]) == rollout.structure(sub[1]) != rollout.structure(short)
+    assert rollout.span(sub[0]).n_sub == 2 and rollout.span(sub[1]).n_sub == 8
     # With a disturbance sequence its capacity is static: flights within one power of two share it.
     windy = [setup.make_sim("hedral", "smc", duration=d, eval_start=0.0, sequences=True) for d in (0.3, 0.6, 9.0)]
     assert rollout.structure(windy[0]) == rollout.structure(windy[1]) != rollout.structure(windy[2])
@@ -107,7 +110,8 @@ def test_capacities_are_powers_of_two_that_cover_the_flight():
     sim = setup.make_sim("hedral", "smc", duration=10.0, dt=1e-3, eval_start=0.0, max_delay=5, sequences=True)
     assert sim.n_dist == 1000 and sim.n_dist_max == 1024  # 100 Hz for 10 s
     assert sim.max_delay == 7 and sim.block_steps == rollout.BLOCK_STEPS
-    assert setup.make_sim("hedral", "smc", duration=0.05, dt=1e-3, eval_start=0.0).block_steps == 64
+    short = setup.make_sim("hedral", "smc", duration=0.05, dt=1e-3, eval_start=0.0)  # 50 steps: one block
+    assert short.block_steps == rollout.BLOCK_STEPS and rollout.blocks(short, short.n_steps) == (rollout.BLOCK_STEPS, 1)
     assert setup.make_sim("hedral", "smc", duration=1.0, eval_start=0.0).n_dist_max == 1  # no sequences: the default
 
 

@@ -48,11 +48,11 @@ def test_same_rows_across_chunk_sizes(dtype, rtol):
     9e4 deg/s), a sliding-mode switch that amplifies any last-bit difference (7 % in chatter_beta,
     in float64 too): that is the dynamics, not the bookkeeping."""
     sim = short()
-    draws = np.arange(5, 17)  # chunk 7: a full chunk and a padded tail
+    draws = np.arange(5, 18)  # chunk 4 (the other tests' program): full chunks and a padded tail
     for spec, compare in ((ALL, False), (CALM, True)):
         cell = setup.make_inputs(sim, "m3", perturbations_spec=spec, dtype=dtype)
-        one, seven = (frame(runner.run_draws(sim, cell, 7, draws, chunk=c)) for c in (1, 7))
-        assert_same_rows(seven, one, compare, rtol, rtol * 1e-2)
+        one, four = (frame(runner.run_draws(sim, cell, 7, draws, chunk=c)) for c in (1, 4))
+        assert_same_rows(four, one, compare, rtol, rtol * 1e-2)
 
 
 def test_same_rows_on_one_and_two_devices():
@@ -171,13 +171,13 @@ def test_random_disturbance_range_mean_and_rate():
 
 
 def test_diverged_draw_is_flagged_and_others_untouched():
-    sim = short(duration=1.0)
+    sim = short()  # the other tests' flight: their program
     cell = setup.make_inputs(sim, "m3", perturbations_spec=["bldc_error"])
-    draws = np.arange(6)
-    good = runner.run_draws(sim, cell, 0, draws, kappa=10.0, chunk=6)  # at kappa = 1 BLDC errors diverge
+    draws = np.arange(6)  # in chunks of 4 (a full one, a padded one), the other tests' program
+    good = runner.run_draws(sim, cell, 0, draws, kappa=10.0, chunk=4)  # at kappa = 1 BLDC errors diverge
     kap = np.full(6, 10.0)
     kap[2] = -200.0  # a destabilising gain for draw 2 only
-    bad = runner.run_draws(sim, cell, 0, draws, kappa=kap, chunk=6)
+    bad = runner.run_draws(sim, cell, 0, draws, kappa=kap, chunk=4)
     assert bad["status"][2] != metrics.OK and np.isfinite(bad["fail_time"][2])
     # honest rows: the failed draw has no whole-flight metric, only what it flew
     assert np.isnan(bad["rms_pos"][2]) and np.isnan(bad["npcf"][2]) and np.isfinite(bad["rms_pos_flown"][2])
