@@ -58,7 +58,7 @@ from .params import Params
 class Sim(NamedTuple):
     """The flight's settings. What changes the program's structure is static (airframe, controller,
     allocation, attitude, recording, whether a control step holds one plant step or several, the
-    capacities ``block_steps``, ``n_dist_max`` and ``max_delay``); the numbers ``Span`` holds (step
+    block length ``block_steps``, the capacities ``n_dist_max`` and ``max_delay``); the numbers ``Span`` holds (step
     counts, the window, the disturbance rate, the step sizes, the plant steps per control step) are
     traced from ``CellInputs.span``: ``structure(sim)`` is the key a compiled rollout is kept on, so
     another duration or step size flies the same program."""
