@@ -99,9 +99,7 @@ def check_view(view: dict, source: str = "omnijax simulate") -> dict:
 
 def _result(out, sampled, series, names, lane=None, attitude=D.ATTITUDE) -> Result:
     pick = (lambda a: np.asarray(a)) if lane is None else (lambda a: np.asarray(a)[lane])
-    t, x, xr, u, ua = (pick(a) for a in series)
-    if ua.ndim == 3:  # (N, n_sub, nu): every plant step; keep the end of each control step
-        ua = ua[:, -1]
+    t, x, xr, u, ua = (pick(a) for a in series)  # ua: the applied command at each control step's end
     conv = lambda d: {k: pick(v).item() for k, v in d.items()}  # noqa: E731
     return Result(t, x, xr, u, ua, conv(out), conv(sampled), names, attitude)
 
