@@ -30,7 +30,8 @@ figures), so the total of a lowered rollout is prelude + one step, not n_steps x
 Instead, the body of the outer ``lax.scan`` (one control step = controller + one RK4 plant
 step + metrics + failure checks) is taken from the jaxpr of the vmapped rollout and lowered
 on its own; its cost divided by the batch is the per-draw-step figure. The prelude is
-reported as the rest (rollout total - one step).
+reported as the rest (rollout total - one step), both counted on the unoptimized HLO
+(``Lowered.cost_analysis``: no compile of the whole rollout for it).
 
 Peak (``--peak``): a large float32 matmul on every host device at once (each device one
 matmul, in parallel), the best of a few runs; and the theoretical peak
@@ -227,14 +228,20 @@ def step_body(sim, cell, batch: int):
     return inner[0].params["body_jaxpr"], fn, (jnp.ones(batch, cell.nominal.m.dtype), keys)
 
 
-def compiled_step(unc: str = "none", batch: int = 64):
-    """(the compiled body of one control step of ``batch`` draws, the vmapped rollout, its arguments)."""
+def lowered_step(unc: str = "none", batch: int = 64):
+    """(the lowered body of one control step of ``batch`` draws, the vmapped rollout, its arguments)."""
     from jax.extend import core as jcore
 
     sim, cell = make(batch, unc, duration=10 * DT)
     body, fn, fargs = step_body(sim, cell, batch)
     avals = [jax.ShapeDtypeStruct(a.shape, a.dtype) for a in body.in_avals]
-    return jax.jit(jcore.jaxpr_as_fun(body)).lower(*avals).compile(), fn, fargs
+    return jax.jit(jcore.jaxpr_as_fun(body)).lower(*avals), fn, fargs
+
+
+def compiled_step(unc: str = "none", batch: int = 64):
+    """(the compiled body of one control step of ``batch`` draws, the vmapped rollout, its arguments)."""
+    lowered, fn, fargs = lowered_step(unc, batch)
+    return lowered.compile(), fn, fargs
 
 
 def step_hlo(unc: str = "none", batch: int = 64) -> str:
@@ -243,10 +250,15 @@ def step_hlo(unc: str = "none", batch: int = 64) -> str:
 
 
 def cost_per_step(unc: str = "none", batch: int = 64, hlo_path: str | None = None) -> dict:
-    """flops / transcendentals / bytes per draw-step (XLA cost analysis of one loop body)."""
-    comp, fn, fargs = compiled_step(unc, batch)
+    """flops / transcendentals / bytes per draw-step (XLA cost analysis of one compiled loop body),
+    and the prelude's per draw from the unoptimized HLO (the lowered rollout less its lowered loop
+    body: compiling the whole rollout only for its count took 10-30 s on a 2-core CPU)."""
+    lowered, fn, fargs = lowered_step(unc, batch)
+    comp = lowered.compile()
     step = {k: v / batch for k, v in _cost(comp).items()}
-    total = {k: v / batch for k, v in _cost(jax.jit(fn).lower(*fargs).compile()).items()}
+    low_step = _cost(lowered)
+    low_total = _cost(jax.jit(fn).lower(*fargs))
+    prelude = {k: (low_total[k] - low_step[k]) / batch for k in low_total}
     text = comp.as_text()
     if hlo_path:
         Path(hlo_path).write_text(text)
@@ -254,11 +266,12 @@ def cost_per_step(unc: str = "none", batch: int = 64, hlo_path: str | None = Non
     return dict(uncertainties=unc, cost_batch=batch, flops_per_draw_step=step["flops"],
                 transcendentals_per_draw_step=step["transcendentals"],
                 bytes_per_draw_step=step["bytes accessed"],
-                prelude_flops_per_draw=total["flops"] - step["flops"],
-                prelude_transcendentals_per_draw=total["transcendentals"] - step["transcendentals"],
+                prelude_flops_per_draw_lowered=prelude["flops"],
+                prelude_transcendentals_per_draw_lowered=prelude["transcendentals"],
                 step_fusions=n_fusions,
                 method="cost_analysis() of the jitted body of the loop over a block's control steps (one step, "
-                       "n_sub = 1) taken from the jaxpr of vmap(rollout), divided by the batch")
+                       "n_sub = 1) taken from the jaxpr of vmap(rollout), divided by the batch; the prelude's: "
+                       "the lowered (unoptimized) rollout's less the lowered body's")
 
 
 # ----------------------------------------------------------------------------- peak
@@ -438,7 +451,8 @@ def main(argv=None):
             recs.append(c)
             print(f"one draw-step ({u}): {c['flops_per_draw_step']:.0f} flops, "
                   f"{c['transcendentals_per_draw_step']:.0f} transcendentals, {c['bytes_per_draw_step']:.0f} "
-                  f"bytes, {c['step_fusions']} fusions; prelude per draw {c['prelude_flops_per_draw']:.0f} flops",
+                  f"bytes, {c['step_fusions']} fusions; prelude per draw {c['prelude_flops_per_draw_lowered']:.0f} "
+                  f"flops (unoptimized HLO)",
                   flush=True)
             if "peak_fraction_matmul" in c:
                 print(f"  at 4096: {c['achieved_flops_at_4096']:.3g} FLOP/s = {c['peak_fraction_matmul']:.2%} of "

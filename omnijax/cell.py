@@ -236,6 +236,13 @@ def warm(settings: dict | Cell, chunk: int, devices=None) -> None:
     engine.warm(Cell.from_dict(settings), chunk, devices=devices)
 
 
+def calls(settings: dict | Cell, size: int) -> tuple[int, bool]:
+    """(draws per runner call, kappa as [kappa_t, kappa_r]) of a cell's part of ``size`` (``engine.calls``)."""
+    from . import engine
+
+    return engine.calls(Cell.from_dict(settings), size)
+
+
 def run_rows(settings: dict | Cell, draws, devices=None, chunk: int | None = None):
     """The rows (a DataFrame) of ``draws`` of a cell (``engine.run_chunk``)."""
     from . import engine

@@ -72,14 +72,30 @@ def batch(chunk: int, devices=None, sim=None, inputs=None) -> int:
     return min(chunk, runner.batch_size(devices, sim, inputs))
 
 
+def calls(cell: Cell, size: int) -> tuple[int, bool]:
+    """(draws per runner call, whether each call's kappa is [kappa_t, kappa_r]) of the calls
+    ``run_chunk`` makes for a cell whose part flies ``size`` draws per call: a falsify cell flies
+    one population per call (``falsify.chunk``), a tune cell one population's training draws at
+    gain pairs (``tune.chunk``), the other modes ``size``."""
+    if cell.mode == "falsify":
+        from . import falsify
+
+        return falsify.chunk(cell.falsify), False
+    if cell.mode == "tune":
+        from . import tune
+
+        return tune.chunk(cell.tune), True
+    return size, cell.mode == "bisect" and cell.bisect.reading == "vector"
+
+
 def warm(cell: Cell | dict, chunk: int, devices=None) -> None:
-    """Compile (or load) the programs that ``run_chunk(cell, draws of a part of chunk, devices)``
-    flies (``runner.warm``), without flying: the sweep runner's compile-ahead."""
+    """Compile (or load) the program that ``run_chunk(cell, draws of a part of chunk, devices)``
+    flies (``runner.warm``, in the shape of ``calls``), without flying: the sweep runner's compile-ahead."""
     cell = Cell.from_dict(cell)
     with precision.scope(cell.sim.dtype):
         sim, inputs = build(cell)
-        vector = cell.mode == "bisect" and cell.bisect.reading == "vector"
-        runner.warm(sim, inputs, batch(chunk, devices, sim, inputs), devices, vector)
+        size, vector = calls(cell, batch(chunk, devices, sim, inputs))
+        runner.warm(sim, inputs, size, devices, vector)
 
 
 def run_chunk(cell: Cell | dict, draws, devices=None, chunk: int | None = None) -> pd.DataFrame:

@@ -50,6 +50,12 @@ def minimise(objective, dims: int, budget: int, population: int, sigma0: float, 
     return np.concatenate(xs), np.asarray(fs), np.asarray(gens)
 
 
+def chunk(opts) -> int:
+    """Draws per runner call of a falsify cell (``opts``: its ``falsify`` settings): one population,
+    the Monte Carlo draws' calls and the baseline's too."""
+    return int(opts.population)
+
+
 def run_rows(cell, sim, inputs, seed: int, draws, crit, batch: int, devices=None) -> dict:
     """Rows ``draws`` (all M + budget of them) of a falsify cell: the Monte Carlo draws, then the
     search's evaluations (module docstring), each flown at the cell's kappa against the baseline
@@ -57,7 +63,7 @@ def run_rows(cell, sim, inputs, seed: int, draws, crit, batch: int, devices=None
     from . import bisect
 
     opts = cell.falsify
-    budget, pop, n_mc = int(opts.budget), int(opts.population), int(opts.monte_carlo)
+    budget, pop, n_mc = int(opts.budget), chunk(opts), int(opts.monte_carlo)
     if budget % pop:
         raise ValueError(f"falsify.budget ({budget}) must be a multiple of falsify.population ({pop})")
     draws = np.asarray(draws)

@@ -139,6 +139,13 @@ def structure(sim: Sim) -> Sim:
                         n_sub=1 if sim.n_sub == 1 else 0)
 
 
+def recording(sim: Sim) -> Sim:
+    """The static part of a recorded flight flown piece by piece (``record_blocks``): ``structure``'s,
+    recording kept. The pieces' length is static, the flight's is not, so another duration or step
+    size records with the same programs."""
+    return structure(sim._replace(record=False))._replace(record=True)
+
+
 def seq_len(sim: Sim) -> int:
     """Length of the disturbance sequence a draw carries (static): ``n_dist_max``, or n_dist."""
     return sim.n_dist_max or sim.n_dist
@@ -506,6 +513,21 @@ def fly(sim: Sim, cell: CellInputs, lane: Lane, carry: Carry, kappa):
                                       lambda s: (s[0] + 1, run_block(sim, cell, lane, s[1], s[0], whole=True)[0]),
                                       start)
     return finish(sim, cell, final, kappa), series
+
+
+def record_start(sim: Sim, cell: CellInputs, kappa, key):
+    """A recorded flight's first call (``record_blocks``): (Lane, initial Carry, sampled values)."""
+    with fusion.barrier(cell.barrier):
+        return prepare(sim, cell, kappa, key)
+
+
+def record_blocks(sim: Sim, cell: CellInputs, lane: Lane, carry: Carry, b0, count: int, kappa):
+    """``count`` (static) blocks of a recorded flight from block ``b0`` (traced), as ``fly``'s
+    scan flies them: (Carry, series of count x block control steps, metrics of the flight so far).
+    Blocks past the flight's last step change nothing (``control_step``)."""
+    with fusion.barrier(cell.barrier):
+        final, series = jax.lax.scan(lambda c, b: run_block(sim, cell, lane, c, b), carry, b0 + jnp.arange(count))
+        return final, jax.tree.map(lambda a: a.reshape((-1,) + a.shape[2:]), series), finish(sim, cell, final, kappa)
 
 
 def compaction_windows(batch: int) -> tuple:

@@ -104,16 +104,42 @@ def _result(out, sampled, series, names, lane=None, attitude=D.ATTITUDE) -> Resu
     return Result(t, x, xr, u, ua, conv(out), conv(sampled), names, attitude)
 
 
+RECORD_BLOCKS = 4  # blocks of the time loop per call of a recorded flight (``record``)
+
+
 @compiled.cached
 def _flight(sim):
-    """The compiled, unbatched rollout of one static Sim on jit's default device (bounded cache:
-    omnijax.compiled), its executable kept on disk (``runner.kept``)."""
+    """The two compiled programs of an unbatched, recorded flight of one structure
+    (``rollout.recording``) on jit's default device (bounded cache: omnijax.compiled), their
+    executables kept on disk (``runner.kept``): its start and a piece of ``RECORD_BLOCKS`` blocks."""
     import jax
 
     from . import rollout, runner
 
-    return runner.kept(lambda inputs, kappa, key: rollout.rollout(sim, inputs, kappa, key), sim, (jax.devices()[0],),
-                       "flight")
+    devices = (jax.devices()[0],)
+    start = runner.kept(lambda inputs, kappa, key: rollout.record_start(sim, inputs, kappa, key), sim, devices,
+                        "flight-start")
+    piece = runner.kept(lambda inputs, lane, carry, b0, kappa: rollout.record_blocks(
+        sim, inputs, lane, carry, b0, RECORD_BLOCKS, kappa), sim, devices, "flight-blocks")
+    return start, piece
+
+
+def record(sim, inputs, kappa, key):
+    """One draw of ``sim`` recorded: (metrics, sampled values, series (t, x, x_ref, u, u_applied)),
+    the values ``rollout.rollout`` gives, flown in pieces of ``RECORD_BLOCKS`` blocks, so that a
+    recorded flight of another duration or step size compiles nothing (the series' length is the
+    host's)."""
+    from . import rollout, runner
+
+    start, piece = _flight(rollout.recording(sim))
+    inputs = runner.with_span(sim, inputs)
+    lane, carry, sampled = start(inputs, kappa, key)
+    parts = []
+    for b0 in range(0, rollout.blocks(sim, sim.n_steps)[1], RECORD_BLOCKS):
+        carry, series, out = piece(inputs, lane, carry, np.int32(b0), kappa)
+        parts.append(series)
+    series = tuple(np.concatenate([np.asarray(p[i]) for p in parts])[:sim.n_steps] for i in range(len(parts[0])))
+    return out, sampled, series
 
 
 def _scope(cell: dict):
@@ -139,8 +165,8 @@ def fly(cell: dict, draw: int = 0, robust: bool = True, kappa=None) -> Result:
             inputs = inputs._replace(gains=inputs.gains._replace(**{rg: jnp.zeros_like(getattr(inputs.gains, rg))}))
         f = inputs.nominal.m.dtype
         kap = float(cell.get("kappa", D.KAPPA)) if kappa is None else np.asarray(kappa, float)
-        out, sampled, series = _flight(sim)(inputs, jnp.asarray(kap, f),
-                                            perturbations.draw_key(int(cell.get("seed", D.SEED)), int(draw)))
+        out, sampled, series = record(sim, inputs, jnp.asarray(kap, f),
+                                      perturbations.draw_key(int(cell.get("seed", D.SEED)), int(draw)))
         return _result(out, sampled, series, sim.cfg.input_names, attitude=sim.attitude)
 
 

@@ -77,6 +77,12 @@ def scan_points(lo: float, hi: float, n: int, first: bool) -> np.ndarray:
     return lo * (hi / lo) ** (np.arange(1, n + 1) / (n + 1))
 
 
+def chunk(opts) -> int:
+    """Draws per runner call of a tune cell (``opts``: its ``tune`` settings): one population's
+    training draws, at gain pairs [kappa_t, kappa_r]; the baseline's and the held-out calls too."""
+    return int(opts.population) * int(opts.train)
+
+
 def run_rows(cell, sim, inputs, seed: int, draws, crit, batch: int, devices=None) -> dict:
     """Rows ``draws`` (all ``cell.tune.rows()`` of them) of a tune cell (module docstring). Called
     by ``engine.run_chunk``."""
@@ -90,7 +96,7 @@ def run_rows(cell, sim, inputs, seed: int, draws, crit, batch: int, devices=None
     draws = np.asarray(draws)
     if not np.array_equal(draws, np.arange(total)):
         raise ValueError(f"tune: a cell's rows are its {total} draws in one part (got {len(draws)})")
-    size = pop * n_train
+    size = chunk(o)
     base = bisect.baseline(sim, inputs, seed, lo, "vector", size, devices)
     flown = []  # one dict per call: its rows
     cands = []  # (kappa_t, kappa_r, feasible, violation) of every candidate flown

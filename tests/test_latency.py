@@ -55,8 +55,10 @@ def test_the_structure_ignores_the_numbers_and_keeps_what_shapes_the_program():
     assert rollout.structure(short) != rollout.structure(setup.make_sim("tilt", "smc", duration=0.3,
                                                                         eval_start=0.0))
     assert rollout.structure(short) != rollout.structure(short._replace(attitude="so3"))
-    recorded = short._replace(record=True)  # a recording's length is a shape: its numbers stay static
+    recorded = short._replace(record=True)  # a recorded chunk's length is a shape: its numbers stay static
     assert rollout.structure(recorded) == recorded
+    # A recorded flight flown in pieces (``simulate.record``) has a piece's length, not the flight's.
+    assert rollout.recording(recorded) == rollout.recording(long._replace(record=True)) != rollout.structure(short)
 
 
 def test_a_cells_structure_is_its_sims_and_builds_no_inputs(monkeypatch):
@@ -223,27 +225,37 @@ def test_a_later_process_loads_the_compiled_program_instead_of_tracing_it(fresh_
 
 
 def test_omnijax_simulate_loads_its_recorded_flight_too(fresh_cache, monkeypatch):
-    """``omnijax simulate``'s unbatched, recording program (``simulate._flight``) is kept as the
-    chunk programs are: a later process loads it without tracing and records the same flight."""
+    """``omnijax simulate``'s unbatched, recording programs (``simulate._flight``: the flight's start
+    and a piece of its blocks) are kept as the chunk programs are: a later process loads them
+    without tracing and records the same flight. Another duration and step size record with the
+    same programs: nothing is traced again, and the series has the new flight's length."""
     from omnijax import compiled, executables, simulate
 
     monkeypatch.setattr(cache, "MIN_COMPILE_S", 0.0)
     cell = simulate.cell_view(duration=0.1, perturbations_spec=["mass"], seed=2)
     traces = []
-    trace = rollout.rollout
-    monkeypatch.setattr(rollout, "rollout", lambda *a: traces.append(1) or trace(*a))
+    def counted(fn):
+        return lambda *a: traces.append(1) or fn(*a)
 
-    def anew():
-        compiled.clear()
+    for name in ("record_start", "record_blocks"):
+        monkeypatch.setattr(rollout, name, counted(getattr(rollout, name)))
+
+    def anew(cell, clear=True):
+        if clear:
+            compiled.clear()
         n = len(traces)
         return simulate.fly(cell, draw=1), len(traces) - n
 
-    first, n = anew()
-    assert n == 1 and len(list(cache.folder().glob("*" + executables.SUFFIX))) == 1
-    again, n = anew()
+    first, n = anew(cell)
+    assert n == 2 and len(list(cache.folder().glob("*" + executables.SUFFIX))) == 2
+    again, n = anew(cell)
     assert n == 0  # loaded, not traced
     np.testing.assert_array_equal(first.x, again.x)
     np.testing.assert_equal((first.metrics, first.sampled), (again.metrics, again.sampled))
+    longer = {**cell, "sim": {**cell["sim"], "duration": 1.3, "dt": 2e-3, "control_dt": 2e-3}}
+    other, n = anew(longer, clear=False)
+    assert n == 0 and other.x.shape == (650, 12) and other.t[-1] == pytest.approx(1.298)
+    assert other.metrics["flown_time"] == pytest.approx(1.3) and other.metrics["status"] == 0
     compiled.clear()
 
 

@@ -114,10 +114,10 @@ def run_part(cell: dict, start: int, stop: int, batch: int, devices=None):
 
 def program_key(part: Part) -> tuple:
     """What sets the programs a part flies: its cell's structure (``rollout.structure``), dtype,
-    kappa shape and batch. Parts with equal keys share compiled programs."""
+    and its calls' batch and kappa shape (``cell.calls``). Parts with equal keys share compiled programs."""
     cell = part.cell
-    vector = cell.get("mode", "simulate") == "bisect" and cell.get("bisect", {}).get("reading") == "vector"
-    return (core.structure(cell), cell.get("sim", {}).get("dtype"), vector, part.batch)
+    size, vector = core.calls(cell, part.batch)
+    return (core.structure(cell), cell.get("sim", {}).get("dtype"), vector, size)
 
 
 class Timing:
