@@ -203,17 +203,16 @@ def test_no_recompilation_across_chunks_and_cells(max_traces):
 def test_engine_rows_and_deterministic_cells():
     cell = {"config": "hedral", "controller": "smc", "maneuver": "m3", "seed": 4,
             "sim": {"duration": 0.3, "eval_start": 0.1}, "perturbations": ["mass"], "labels": {"config": "hedral"}}
-    chunk = 16  # padded (free): test_fidelity.py's and test_falsify.py's program
-    df = engine.run_chunk(cell, np.arange(3), chunk=chunk)
+    df = engine.run_chunk(cell, np.arange(3))
     assert list(df["draw"]) == [0, 1, 2] and set(df["seed"]) == {4}
     assert df["m_plant"].nunique() == 1 and df["status_name"].iloc[0] == "ok"
     cell["perturbations"] = ["bldc_error"]
-    df2 = engine.run_chunk(cell, np.arange(3), chunk=chunk)
+    df2 = engine.run_chunk(cell, np.arange(3))
     assert df2["bldc_gain_1"].nunique() == 3
     # the shortcut for deterministic cells gives the rows a full run gives
     sim, inputs = engine.build({**cell, "perturbations": ["mass"]})
-    full = runner.run_draws(sim, inputs, 4, np.arange(3), chunk=chunk)
-    # (one draw in another lane of the same program: float32 rows agree to 1e-5, as across chunk sizes)
+    full = runner.run_draws(sim, inputs, 4, np.arange(3), chunk=3)
+    # (the shortcut runs a batch of another shape: float32 rows agree to 1e-5, as across chunk sizes)
     np.testing.assert_allclose(df["rms_pos"].to_numpy(), full["rms_pos"], rtol=1e-5)
 
 
