@@ -13,7 +13,10 @@ Only a program XLA has just compiled is stored: one that jax loaded from its own
 without part of its code on XLA:CPU (jax 0.10: running the copy fails with "Function ... not
 found"), so after an edit of omnijax that leaves a program as it was, that program is traced (and
 loaded from jax's cache) until XLA compiles it again. A stored executable that does not load or
-fails its first call is deleted and the program compiled. Files sit beside jax's in the cache
+fails its first call is deleted and the program compiled. A process that compiles a program holds a
+lock on its file (``*.omnijax-exe.lock``, ``filelock``): another that needs the same program meanwhile (a
+pytest-xdist or Dask worker, a second command) waits for it and loads what it stored, rather than compiling
+it too on the same cores (after ``LOCK_WAIT`` it compiles it itself). Files sit beside jax's in the cache
 folder, named ``*.omnijax-exe``, written atomically, readable by their user only; the ``KEEP`` most
 recently used are kept. Off wherever the cache folder is (``OMNIJAX_CACHE=0``,
 ``cache.disable()``, a folder the user gave jax), and for rollouts that run code from outside
@@ -35,6 +38,8 @@ from . import cache
 
 SUFFIX = ".omnijax-exe"
 KEEP = 64  # executables kept in the folder (a rollout's: 1-10 MB)
+LOCK = ".lock"  # beside an executable's file: held by the process compiling it (``Program``)
+LOCK_WAIT = 600.0  # s a process waits for another to compile a program before it compiles it too
 FORMAT = 2  # the files' layout; part of the key
 SETTINGS = ("jax_enable_x64", "jax_numpy_rank_promotion", "jax_numpy_dtype_promotion", "jax_default_matmul_precision",
             "jax_threefry_partitionable", "jax_default_prng_impl", "jax_random_seed_offset", "jax_enable_checks",
@@ -152,19 +157,36 @@ class Program:
         with self._lock:  # keyed on everything the trace depends on (x64 and the other settings too)
             exe = self._loaded.get(path.name)
             if exe is None:
-                exe = self._load(path)
-                if exe is not None:  # its first call tells whether it runs
-                    import jax
+                done = self._first_call(path, args)
+                if done is not None:
+                    return done[0]
+                import filelock
 
-                    try:
-                        out = jax.block_until_ready(exe(*args))
-                    except Exception:  # noqa: BLE001  (an executable that cannot run here: compile it again)
-                        path.unlink(missing_ok=True)
-                    else:
-                        self._loaded[path.name] = exe
-                        return out
-                exe = self._loaded[path.name] = self._compile(path, args)
+                try:  # another process compiling this program: wait for it and load what it stored
+                    with filelock.FileLock(str(path) + LOCK, timeout=LOCK_WAIT):
+                        done = self._first_call(path, args)
+                        if done is not None:
+                            return done[0]
+                        exe = self._loaded[path.name] = self._compile(path, args)
+                except filelock.Timeout:  # it takes too long (or hangs): compile it here too
+                    exe = self._loaded[path.name] = self._compile(path, args)
         return exe(*args)
+
+    def _first_call(self, path: Path, args):
+        """(the output,) of the executable stored at ``path`` called on ``args``, which keeps it
+        loaded; None where none loads or it fails that first call (its file is then deleted)."""
+        import jax
+
+        exe = self._load(path)
+        if exe is None:
+            return None
+        try:
+            out = jax.block_until_ready(exe(*args))
+        except Exception:  # noqa: BLE001  (an executable that cannot run here: compile it again)
+            path.unlink(missing_ok=True)
+            return None
+        self._loaded[path.name] = exe
+        return (out,)
 
     def _load(self, path: Path):
         """The executable stored at ``path``, or None (none there, or a file that does not load)."""
@@ -214,3 +236,4 @@ def _store(path: Path, data: bytes) -> None:
     files = sorted(path.parent.glob("*" + SUFFIX), key=lambda p: p.stat().st_mtime, reverse=True)
     for old in files[KEEP:]:
         old.unlink(missing_ok=True)
+        Path(str(old) + LOCK).unlink(missing_ok=True)

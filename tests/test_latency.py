@@ -224,6 +224,46 @@ def test_a_later_process_loads_the_compiled_program_instead_of_tracing_it(fresh_
     compiled.clear()
 
 
+def test_a_program_being_compiled_elsewhere_is_waited_for_and_loaded(fresh_cache, monkeypatch):
+    """Two callers of one program at once (here: two Program objects in two threads, as two
+    processes would be): the second waits on the first's lock (``executables.LOCK``) and loads the
+    executable it stored, so XLA compiles it once; both get the same values."""
+    import threading
+    import time
+
+    import jax.numpy as jnp
+
+    from omnijax import executables
+
+    monkeypatch.setattr(cache, "MIN_COMPILE_S", 0.0)
+    compiles = []
+    compile_ = executables.Program._compile
+
+    def slow(self, path, args):  # long enough for the other thread to find the lock taken
+        compiles.append(path.name)
+        time.sleep(0.5)
+        return compile_(self, path, args)
+
+    monkeypatch.setattr(executables.Program, "_compile", slow)
+    device = (jax.devices()[0],)
+    progs = [executables.Program(jax.jit(lambda x: jnp.sin(x) * 3.0 + 1.0), "lock-test", device, lambda: True)
+             for _ in range(2)]
+    out = [None, None]
+
+    def call(i):
+        out[i] = np.asarray(progs[i](np.arange(5.0, dtype=np.float32)))
+
+    threads = [threading.Thread(target=call, args=(i,)) for i in range(2)]
+    for t in threads:
+        t.start()
+        time.sleep(0.1)
+    for t in threads:
+        t.join()
+    assert len(compiles) == 1 and len(list(cache.folder().glob("*" + executables.SUFFIX))) == 1
+    np.testing.assert_array_equal(out[0], out[1])
+    np.testing.assert_allclose(out[0], np.sin(np.arange(5.0)) * 3 + 1, rtol=1e-6)
+
+
 def test_omnijax_simulate_loads_its_recorded_flight_too(fresh_cache, monkeypatch):
     """``omnijax simulate``'s unbatched, recording programs (``simulate._flight``: the flight's start
     and a piece of its blocks) are kept as the chunk programs are: a later process loads them
