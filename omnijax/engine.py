@@ -113,6 +113,9 @@ def run_chunk(cell: Cell | dict, draws, devices=None, chunk: int | None = None) 
         return _run_chunk(cell, np.asarray(draws), devices, len(draws) if chunk is None else chunk)
 
 
+_last_run: dict = {}  # the last deterministic cell's run, by (repr(cell), devices, draws per call, its program)
+
+
 def _run_chunk(cell: Cell, draws: np.ndarray, devices, chunk: int) -> pd.DataFrame:
     sim, inputs = build(cell)
     size = batch(chunk, devices, sim, inputs)  # draws per runner call on this backend
@@ -126,7 +129,14 @@ def _run_chunk(cell: Cell, draws: np.ndarray, devices, chunk: int) -> pd.DataFra
         return {**res, "draw": draws}
 
     if mode == "simulate":
-        res = runner.run_draws(sim, inputs, seed, todo, kappa=float(cell.kappa), chunk=size, devices=devices)
+        # A deterministic cell's later parts repeat its first part's run (the same program, the same inputs).
+        key = (repr(cell), devices, size, runner.program(sim, devices)) if same else None
+        res = _last_run.get(key) if same else None
+        if res is None:
+            res = runner.run_draws(sim, inputs, seed, todo, kappa=float(cell.kappa), chunk=size, devices=devices)
+        if same:
+            _last_run.clear()
+            _last_run[key] = res
         return rows(cell, repeat(res) if same else res)
     from . import bisect  # the searches (and scipy.stats, seconds to import) only where a cell searches
 

@@ -60,6 +60,11 @@ def _chunk_fn(sim: Sim, devices: tuple) -> Callable:
     return _program(structure(sim), tuple(devices))
 
 
+def program(sim: Sim, devices=None) -> Callable:
+    """The program that ``run_draws(sim, ..., devices=devices)`` flies (``_chunk_fn``; None: every local device)."""
+    return _chunk_fn(sim, local_devices() if devices is None else tuple(devices))
+
+
 def with_span(sim: Sim, cell: CellInputs) -> CellInputs:
     """The cell with ``sim``'s numbers as its traced span (``rollout.Span``)."""
     return cell._replace(span=span(sim, cell.nominal.m.dtype))

@@ -84,6 +84,27 @@ def test_padded_last_part_has_the_same_rows(done):
     pd.testing.assert_frame_equal(plain(shifted), plain(stored))
 
 
+def test_a_deterministic_cell_flies_once(done, monkeypatch):
+    """A cell without random perturbations flies its one draw once in a process: its later parts repeat
+    that run (the same program on the same inputs), and give the rows each part flown alone gives."""
+    from omnijax import engine, runner
+
+    sw, src, folder, df = done
+    cell = sweep.cells(sw)[0]  # perturbation none: every draw is the same run
+    calls, real = [], runner.run_draws
+    monkeypatch.setattr(runner, "run_draws", lambda *a, **k: calls.append(a[3]) or real(*a, **k))
+    engine._last_run.clear()
+    parts = [sweep.run_part(cell, s, min(s + 2, 5), 2) for s in (0, 2, 4)]
+    assert [list(d) for d in calls] == [[0]]  # the first part's first draw, once
+    engine._last_run.clear()
+    alone = sweep.run_part(cell, 4, 5, 2)
+    assert [list(d) for d in calls] == [[0], [4]]
+    plain = lambda d: d.astype({c: str for c in d.select_dtypes(["category", "object", "string"]).columns})  # noqa: E731
+    pd.testing.assert_frame_equal(plain(parts[2]), plain(alone))
+    stored = df[df.cell_id == "c0000"].reset_index(drop=True)
+    pd.testing.assert_frame_equal(plain(pd.concat(parts, ignore_index=True)), plain(stored))
+
+
 def test_same_sweep_needs_resume_or_force(done):
     sw, src, folder, df = done
     with pytest.raises(SweepError, match=r"already holds 6 of 6 parts of this sweep; pass --resume to continue it, "
