@@ -142,6 +142,7 @@ def _sweep(args) -> dict:
     if args.retries < 0:
         raise UsageError(f"--retries: expected a number >= 0, got {args.retries}")
     sw, source = api.normalize(args.file, overrides)
+    report.preload()  # while the parts fly
     t0 = time.monotonic()
     executor = make_executor(args.scheduler, scheduler_file=args.scheduler_file, retries=args.retries)
     stats: dict = {}

@@ -12,11 +12,13 @@ from __future__ import annotations
 
 import importlib
 import math
+import threading
 from pathlib import Path
 
 import pandas as pd
 
 METRICS = ("rms_pos", "rms_att_deg", "npcf")
+_preloading: list = []  # the thread of ``preload``, joined before a figure is drawn
 QUANTILES = (("median", 0.5), ("p5", 0.05), ("p95", 0.95))
 
 
@@ -125,6 +127,24 @@ def metrics_figure(df: pd.DataFrame, table: pd.DataFrame, path: Path) -> list[Pa
     return written
 
 
+def preload() -> None:
+    """Import matplotlib (Agg backend) and pyplot and build its math-text parser (the log axes' tick
+    labels) on a daemon thread: a sweep starts it before its parts fly, so that the report's figures
+    do not wait for them afterwards (about 1 s on the 2-core EPYC)."""
+    def load():
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot  # noqa: F401
+        from matplotlib.mathtext import MathTextParser
+
+        MathTextParser("agg").parse(r"$10^{-3}$")
+
+    if not _preloading:
+        _preloading.append(threading.Thread(target=load, name="omnijax-preload", daemon=True))
+        _preloading[0].start()
+
+
 def _lazy_table(module: str, name: str):
     """The table function ``name`` of ``module``, imported when a report asks for it (the modes'
     modules pull in scipy, SALib or cma)."""
@@ -226,6 +246,8 @@ def report(folder, table: str | None = None, figures: bool = True) -> tuple[pd.D
     md = _header(df, man, name) + "\n" + to_markdown(tab) + "\n" + (f"\n{text.strip()}\n" if text else "")
     written = []
     if figures:
+        for thread in _preloading:
+            thread.join()
         (folder / io.FIGURES).mkdir(exist_ok=True)
         written = FIGURES[name](df, tab, folder / io.FIGURES)
         if written:
