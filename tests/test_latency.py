@@ -161,9 +161,10 @@ def test_a_later_process_loads_the_compiled_program_instead_of_tracing_it(fresh_
     """With omnijax's cache folder in use, a program XLA has just compiled is also stored as an
     executable (``omnijax.executables``): a later process (here: the programs in memory dropped)
     loads it without tracing and flies the same rows. A damaged file is removed and the program
-    compiled again; after an edit of omnijax (another source digest) the program is traced, and,
-    coming from jax's cache, not stored; a rollout that runs code from outside omnijax never uses
-    the store."""
+    compiled again by XLA (jax's own cache holds no copy) and stored; after an edit of omnijax
+    (another source digest) that leaves the program as it was, the program is traced once and its
+    stored executable loaded, not compiled, and the next process loads it without tracing; a rollout
+    that runs code from outside omnijax never uses the store."""
     from omnijax import compiled, control, executables, metrics, precision, runner
 
     monkeypatch.setattr(cache, "MIN_COMPILE_S", 0.0)  # jax keeps every program, however fast this host compiles
@@ -199,12 +200,17 @@ def test_a_later_process_loads_the_compiled_program_instead_of_tracing_it(fresh_
     same(first, rows)
     exe.write_bytes(b"not an executable")
     rows, n = anew()
-    assert n == 1 and stored() == []  # removed; compiled from jax's cache, so nothing stored in its place
+    assert n == 1 and stored() == [exe]  # removed, compiled again by XLA (not loaded from jax's cache) and stored
     same(first, rows)
+    compiles, compile_ = [], jax.stages.Lowered.compile
     with monkeypatch.context() as m:
+        m.setattr(jax.stages.Lowered, "compile", lambda self, *a, **k: compiles.append(1) or compile_(self, *a, **k))
         m.setattr(executables, "source_digest", lambda: "an edited omnijax")
         rows, n = anew()
-    assert n == 1 and stored() == []
+        assert n == 1 and compiles == [] and stored() == [exe]  # traced; the same program: its executable loaded
+        same(first, rows)
+        rows, n = anew()
+        assert n == 0 and compiles == []  # the edited version's own reference to it: not traced again
     same(first, rows)
     assert runner.own_code()
     with monkeypatch.context() as m:
