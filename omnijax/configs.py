@@ -13,7 +13,6 @@ from __future__ import annotations
 import functools
 from dataclasses import dataclass
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -226,20 +225,31 @@ def G_b(cfg: Configuration, p: Params):
 
 
 @functools.cache
-def G_b_pattern(cfg: Configuration) -> tuple:
-    """(6, nv) nested tuples of bools: where ``G_b`` can be nonzero, for any parameters. Each of its
-    terms is a parameter times a constant matrix: k_f sum P_n (forces), and for the moments
-    k_f l sum [arms_n, 0]x P_n, k_f e sum [e_z]x P_n and k_m sum drag_n P_n; an entry that is zero in
-    all of them is zero for every draw (Hedral: 24 of its 48 entries)."""
+def G_b_terms(cfg: Configuration) -> np.ndarray:
+    """(4, 6, nv) constant matrices T with G_b = k_f T_0 + k_f l T_1 + k_f e T_2 + k_m T_3 (``G_b``):
+    the forces sum P_n, and the moments sum [arms_n, 0]x P_n, sum [e_z]x P_n and sum drag_n P_n."""
     P, z = cfg.P, np.zeros((3, cfg.nv))
     arms = [np.array([a[0], a[1], 0.0]) for a in cfg.arms]
     cross = lambda r, M: np.cross(r, M.T).T  # noqa: E731  r x each column of M (3, nv)
-    terms = (np.concatenate([P.sum(axis=0), z]),
-             np.concatenate([z, sum(cross(arms[n], P[n]) for n in range(cfg.n_rotors))]),
-             np.concatenate([z, sum(cross(np.array([0.0, 0.0, 1.0]), P[n]) for n in range(cfg.n_rotors))]),
-             np.concatenate([z, sum(cfg.drag[n] * P[n] for n in range(cfg.n_rotors))]))
-    nonzero = np.any([np.abs(t) > 1e-12 for t in terms], axis=0)
+    return np.stack([np.concatenate([P.sum(axis=0), z]),
+                     np.concatenate([z, sum(cross(arms[n], P[n]) for n in range(cfg.n_rotors))]),
+                     np.concatenate([z, sum(cross(np.array([0.0, 0.0, 1.0]), P[n]) for n in range(cfg.n_rotors))]),
+                     np.concatenate([z, sum(cfg.drag[n] * P[n] for n in range(cfg.n_rotors))])])
+
+
+@functools.cache
+def G_b_pattern(cfg: Configuration) -> tuple:
+    """(6, nv) nested tuples of bools: where ``G_b`` can be nonzero, for any parameters: an entry
+    that is zero in all of its terms (``G_b_terms``) is zero for every draw (Hedral: 24 of its 48 entries)."""
+    nonzero = np.any(np.abs(G_b_terms(cfg)) > 1e-12, axis=0)
     return tuple(tuple(bool(b) for b in row) for row in nonzero)
+
+
+def G_b_host(cfg: Configuration, p: Params) -> np.ndarray:
+    """``G_b`` in float64 numpy from its terms (``G_b_terms``): for checks on the host, nothing compiled."""
+    kf, km, arm, e = (float(x) for x in (p.k_f, p.k_m, p.l, p.e))
+    T = G_b_terms(cfg)
+    return kf * T[0] + kf * arm * T[1] + kf * e * T[2] + km * T[3]
 
 
 def G_b_entries(cfg: Configuration, p: Params) -> tuple:
@@ -262,16 +272,12 @@ def hover_command(cfg: Configuration, p: Params):
     return inverse(cfg, min_norm_solve(G_b(cfg, p), w, scale=p.k_f))
 
 
-_G_b_jit = jax.jit(G_b, static_argnums=0)  # one small program per airframe, not ~50 eager ops (0.14 s, not 0.7 s)
-
-
 def rank(cfg: Configuration, p: Params | None = None) -> int:
     """Numerical rank of G_b (scaled by 1/k_f so that the tolerance is meaningful)."""
     from .params import default_params
 
     p = default_params(jnp.float32) if p is None else p
-    M = np.asarray(_G_b_jit(cfg, p), dtype=np.float64) / float(p.k_f)
-    return int(np.linalg.matrix_rank(M, tol=1e-5))
+    return int(np.linalg.matrix_rank(G_b_host(cfg, p) / float(p.k_f), tol=1e-5))
 
 
 @functools.cache

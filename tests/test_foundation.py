@@ -240,7 +240,8 @@ def test_runner_batch_per_backend():
 def test_G_b_pattern_holds_every_nonzero_entry(name):
     """configs.G_b_pattern, built from the configuration's constant matrices, against G_b itself at
     random parameters (l, e of either sign, k_f, k_m): off the pattern G_b is zero to round-off (the
-    hexarotor's 60-degree arms cancel to 1e-22 there), on it nonzero; G_b_entries is G_b with None
+    hexarotor's 60-degree arms cancel to 1e-22 there), on it nonzero; G_b_host (numpy, from the same
+    terms: the rank check's) equals G_b; G_b_entries is G_b with None
     off the pattern, and plant.actuation gives the same wrench from either."""
     cfg = configs.get_config(name)
     pattern = np.array(configs.G_b_pattern(cfg))
@@ -251,6 +252,7 @@ def test_G_b_pattern_holds_every_nonzero_entry(name):
             k_m=rng.uniform(1e-7, 1e-6)).items()})
         G = np.asarray(configs.G_b(cfg, p))
         assert np.all(np.abs(G[~pattern]) <= 1e-15 * np.abs(G).max()) and np.all(G[pattern] != 0)
+        np.testing.assert_allclose(configs.G_b_host(cfg, p), G, rtol=1e-13, atol=1e-15 * np.abs(G).max())
         entries = configs.G_b_entries(cfg, p)
         assert all((e is None) == (not nz) for row, prow in zip(entries, pattern) for e, nz in zip(row, prow))
         u = jnp.asarray(np.concatenate([rng.uniform(300, 900, cfg.n_rotors), rng.uniform(-1, 1, cfg.n_servos)]))
