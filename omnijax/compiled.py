@@ -51,6 +51,11 @@ def options(platform: str) -> dict:
     return dict(CPU_OPTIONS) if platform == "cpu" and _known(tuple(CPU_OPTIONS.items())) else {}
 
 
+def known(opts: dict) -> bool:
+    """Whether this jax and its XLA compile with these options (checked once, on a one-op program)."""
+    return _known(tuple(opts.items()))
+
+
 @functools.cache
 def _known(items: tuple) -> bool:
     import jax

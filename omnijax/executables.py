@@ -18,7 +18,8 @@ compiles it.
 On XLA:CPU a program that jax loaded from its own persistent cache serializes without part of its
 code (jax 0.10: running the copy fails with "Function ... not found"), so a rollout is compiled
 under a key of jax's cache that plain jit calls leave empty (``APART``: one of XLA's options, at its
-default value) and jax keeps no copy of it (``_no_jax_copy``): XLA compiles it, and it is stored.
+default value, where this XLA knows it) and jax keeps no copy of it (``_no_jax_copy``): XLA compiles
+it, and it is stored.
 A stored executable that does not load or fails its first call is deleted and the program
 compiled. A process that compiles a program holds a lock on its reference (``*.omnijax-ref.lock``,
 ``filelock``): another that needs the same program meanwhile (a pytest-xdist or Dask worker, a
@@ -256,13 +257,15 @@ class Program:
         program), else of the one XLA compiles now, stored there. ``ref`` then names that file."""
         from jax.experimental.serialize_executable import serialize
 
+        from . import compiled
+
         lowered = self.fn.lower(*args)
         path = ref.parent / (program_key(lowered.as_text(), self.devices, signature(args)) + SUFFIX)
         done = self._run_stored(path, args, ref.name)
         if done is None:
             _listen()
             _here.hit = _here.compiled = False
-            if self.devices[0].platform == "cpu":
+            if self.devices[0].platform == "cpu" and compiled.known(APART):
                 with _no_jax_copy():
                     exe = lowered.compile(compiler_options=APART)
             else:
