@@ -15,7 +15,7 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
-from . import defaults as D, elementary, fusion
+from . import defaults as D, elementary, fusion, precision
 
 
 class ActuatorParams(NamedTuple):
@@ -47,8 +47,8 @@ def default_limits(cfg, omega_max=D.OMEGA_MAX, angle_max_deg=D.ANGLE_MAX_DEG, dt
     om = math.inf if omega_max is None else float(omega_max)
     an = math.inf if angle_max_deg is None else math.radians(float(angle_max_deg))
     n, ns = cfg.n_rotors, cfg.n_servos
-    lo = jnp.asarray([0.0] * n + [-an] * ns, dtype)
-    hi = jnp.asarray([om] * n + [an] * ns, dtype)
+    lo = precision.array([0.0] * n + [-an] * ns, dtype)
+    hi = precision.array([om] * n + [an] * ns, dtype)
     return lo, hi
 
 

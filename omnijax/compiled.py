@@ -12,6 +12,7 @@ compiler_options=...)``, so nothing else in the process is affected).
 from __future__ import annotations
 
 import functools
+import threading
 from collections import OrderedDict
 from collections.abc import Callable, Hashable
 
@@ -21,6 +22,9 @@ SIZE = 6  # compiled functions kept per cache: ~8.4k memory maps of rollouts, an
 # library call each per step; its own loop emitters do them ~10 % faster for the whole step (no lag)
 # and ~13 % with every kind on (docs/performance.md, "Scalar library calls and YNNPACK"). An empty list turns them off.
 CPU_OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": ""}
+# A rollout kept as an executable compiles with this too (``omnijax.executables``): XLA's default,
+# named, so that jax's cache keys it apart from plain jit calls, which leave that key empty.
+APART = {"xla_cpu_enable_fast_math": False}
 
 _caches: list[OrderedDict] = []
 
@@ -48,7 +52,10 @@ def cached(build: Callable) -> Callable:
 def options(platform: str) -> dict:
     """XLA compiler options of a rollout compiled for ``platform`` ('cpu', 'gpu', ...): none
     where this jax or its XLA does not know them (checked once, on a one-op program)."""
-    return dict(CPU_OPTIONS) if platform == "cpu" and _known(tuple(CPU_OPTIONS.items())) else {}
+    if platform != "cpu":
+        return {}
+    _known(tuple(CPU_OPTIONS.items()) + tuple(APART.items()))  # one probe for both, where both are known
+    return dict(CPU_OPTIONS) if _known(tuple(CPU_OPTIONS.items())) else {}
 
 
 def known(opts: dict) -> bool:
@@ -56,8 +63,24 @@ def known(opts: dict) -> bool:
     return _known(tuple(opts.items()))
 
 
-@functools.cache
+_KNOWN: dict = {}  # (option, value) -> whether XLA compiles with it
+_PROBING = threading.Lock()  # the compile threads ask at once: one probe, not one per thread
+
+
 def _known(items: tuple) -> bool:
+    """Whether XLA compiles with every (option, value) of ``items``: those not yet probed, in one
+    one-op compile; one at a time where that fails."""
+    with _PROBING:
+        todo = tuple(i for i in items if i not in _KNOWN)
+        if todo and len(todo) > 1 and _compiles(todo):
+            _KNOWN.update(dict.fromkeys(todo, True))
+        for i in todo:
+            if i not in _KNOWN:
+                _KNOWN[i] = _compiles((i,))
+        return all(_KNOWN[i] for i in items)
+
+
+def _compiles(items: tuple) -> bool:
     import jax
     import numpy as np
 

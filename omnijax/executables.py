@@ -17,7 +17,7 @@ compiles it.
 
 On XLA:CPU a program that jax loaded from its own persistent cache serializes without part of its
 code (jax 0.10: running the copy fails with "Function ... not found"), so a rollout is compiled
-under a key of jax's cache that plain jit calls leave empty (``APART``: one of XLA's options, at its
+under a key of jax's cache that plain jit calls leave empty (``compiled.APART``: one of XLA's options, at its
 default value, where this XLA knows it) and jax keeps no copy of it (``_no_jax_copy``): XLA compiles
 it, and it is stored.
 A stored executable that does not load or fails its first call is deleted and the program
@@ -46,11 +46,11 @@ from collections.abc import Callable
 from pathlib import Path
 
 from . import cache
+from .compiled import APART
 
 SUFFIX = ".omnijax-exe"
 REF = ".omnijax-ref"  # a small file under the source's key that names the executable (``Program``)
 NAME = re.compile(r"[0-9a-f]{64}" + re.escape(SUFFIX))  # what a reference may name
-APART = {"xla_cpu_enable_fast_math": False}  # XLA's default, named: a key of jax's cache plain jit calls leave empty
 KEEP = 64  # executables kept in the folder (a rollout's: 1-10 MB)
 LOCK = ".lock"  # beside an executable's file: held by the process compiling it (``Program``)
 LOCK_WAIT = 600.0  # s a process waits for another to compile a program before it compiles it too

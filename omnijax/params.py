@@ -10,6 +10,8 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
+from . import precision
+
 
 class Params(NamedTuple):
     """Rigid-body and propeller parameters (SI units)."""
@@ -36,7 +38,7 @@ def default_params(dtype=jnp.float32, **overrides) -> Params:
         raise ValueError(f"unknown parameter(s) {sorted(unknown)}; expected some of {list(Params._fields)}")
     values = {**PAPER, **overrides}
     validate(values)
-    return Params(**{k: jnp.asarray(values[k], dtype=dtype) for k in Params._fields})
+    return Params(**{k: precision.array(values[k], dtype) for k in Params._fields})
 
 
 def validate(values) -> None:

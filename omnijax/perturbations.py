@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import fusion, threefry, turbulence
+from . import fusion, precision, threefry, turbulence
 from .actuators import ActuatorParams
 from .params import Params
 
@@ -272,8 +272,8 @@ def build(specs, dtype=jnp.float32) -> PerturbationSet:
         elif name == "dryden_turbulence":
             opt.update(dryden_w20=turbulence.INTENSITY_W20[s["intensity"]], dryden_altitude=float(s["altitude"]),
                        dryden_airspeed=float(s["airspeed"]), dryden_drag=float(s["drag"]))
-    return PerturbationSet(**{k: jnp.asarray(v, dtype) for k, v in a.items()},
-                           **{k: jnp.asarray(v, dtype) for k, v in opt.items()})
+    return PerturbationSet(**{k: precision.array(v, dtype) for k, v in a.items()},
+                           **{k: precision.array(v, dtype) for k, v in opt.items()})
 
 
 LAGGED = ("servo_delay", "bldc_delay")

@@ -9,6 +9,8 @@ import contextlib
 import functools
 
 import jax
+import jax.numpy as jnp
+import numpy as np
 
 
 def x64(on: bool = True):
@@ -43,3 +45,10 @@ def float64(fn):
             return fn(*args, **kwargs)
 
     return wrapped
+
+
+def array(value, dtype):
+    """``value`` (a number, a list or an array) as a jax array of ``dtype``, converted on the host:
+    numpy rounds as XLA's conversion does, and no conversion program is compiled (``jnp.asarray``
+    of a Python number compiles one per shape and dtype: 10-140 ms each on the 2-core EPYC, every process)."""
+    return jnp.asarray(np.asarray(value, dtype=np.dtype(dtype)), dtype)

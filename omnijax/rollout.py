@@ -35,6 +35,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from . import (
     actuators,
@@ -48,6 +49,7 @@ from . import (
     metrics,
     perturbations,
     plant,
+    precision,
     trajectories,
 )
 from .configs import Configuration
@@ -126,7 +128,7 @@ def span(sim: Sim, dtype=None) -> Span:
                 (sim.n_steps - sim.eval_start) * sim.dt_c, sim.dt * sim.dist_every, sim.dt, sim.dt_c)
     if dtype is None:
         return vals
-    return Span(*(jnp.asarray(v, jnp.int32) for v in vals[:4]), *(jnp.asarray(v, dtype) for v in vals[4:]))
+    return Span(*(precision.array(v, np.int32) for v in vals[:4]), *(precision.array(v, dtype) for v in vals[4:]))
 
 
 def structure(sim: Sim) -> Sim:

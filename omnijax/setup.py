@@ -71,7 +71,7 @@ def default_criteria(dtype=jnp.float32, settle_pos=D.SETTLE_POS, settle_att_deg=
                      diverge_pos=D.DIVERGE_POS, diverge_att_deg=D.DIVERGE_ATT_DEG,
                      min_cos_theta=D.MIN_COS_THETA) -> Criteria:
     """The traced thresholds (m, deg -> rad) of ``rollout.Criteria``."""
-    return Criteria(*(jnp.asarray(v, dtype) for v in
+    return Criteria(*(precision.array(v, dtype) for v in
                       (settle_pos, math.radians(settle_att_deg), diverge_pos, math.radians(diverge_att_deg),
                        min_cos_theta)))
 
@@ -88,10 +88,10 @@ def make_inputs(sim: Sim, maneuver=D.MANEUVER, params: dict | Params | None = No
                          "sequences=True (setup.make_sim)")
     if isinstance(params, Params):
         validate(params)
-        nominal = Params(*(jnp.asarray(x, dtype) for x in params))
+        nominal = Params(*(precision.array(x, dtype) for x in params))
     else:
         nominal = default_params(dtype, **(params or {}))
-    traj = trajectories.Trajectory(*(jnp.asarray(a, dtype) for a in trajectories.get_maneuver(maneuver)))
+    traj = trajectories.Trajectory(*(precision.array(a, dtype) for a in trajectories.get_maneuver(maneuver)))
     return CellInputs(
         nominal=nominal,
         gains=control.make_gains(sim.controller, gains, dtype),
@@ -99,6 +99,6 @@ def make_inputs(sim: Sim, maneuver=D.MANEUVER, params: dict | Params | None = No
         pert=perturbations.build(perturbations_spec or [], dtype),
         limits=default_limits(sim.cfg, omega_max, angle_max_deg, dtype),
         crit=default_criteria(dtype, **(criteria or {})),
-        barrier=jnp.bool_(True),
+        barrier=precision.array(True, bool),
         span=span(sim, dtype),
     )

@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import actuators, configs, defaults as D, frames
+from .. import actuators, configs, defaults as D, frames, precision
 from ..params import Params, default_params
 from . import allocation, bounded
 from .bounded import ALLOCATIONS as ALLOCATIONS, get_allocation as get_allocation
@@ -108,7 +108,7 @@ def make_gains(kind: str, overrides: dict | None = None, dtype=jnp.float32, robu
             raise ValueError(f"{kind} gain {name!r} must be positive, got {a.tolist()}")
         if not np.all(a >= 0):
             raise ValueError(f"{kind} gain {name!r} must be non-negative, got {a.tolist()}")
-        vals[name] = jnp.asarray(a, dtype=dtype)
+        vals[name] = precision.array(a, dtype)
     if mod.ROBUST_GAIN is not None and not robust:
         vals[mod.ROBUST_GAIN] = jnp.zeros_like(vals[mod.ROBUST_GAIN])
     return mod.Gains(**vals)
