@@ -81,6 +81,38 @@ def test_a_cells_structure_is_its_sims_and_builds_no_inputs(monkeypatch):
         structure({**cell, "config": "octahedral"})
 
 
+def test_a_cells_inputs_are_converted_on_the_host_and_compile_nothing():
+    """``engine.build`` makes a cell's arrays with ``precision.array``: the same bits, dtype and weak type as
+    ``jnp.asarray``, and no conversion program compiled (``jnp.asarray`` of a Python number compiles one per
+    shape and dtype, in every process)."""
+    import jax.numpy as jnp
+
+    from omnijax import engine, precision
+
+    floats = (0.1, 1 / 3, 1e-39, -0.0, float("inf"), float("nan"), [0.3, -2.5e-8, 4e38], 7, [2, 5])
+    for v, dtype in [(v, d) for v in floats for d in (jnp.float32, jnp.float64)] + [
+            (7, jnp.int32), ([250, 0, 3], jnp.int32), (True, bool), (0, bool)]:
+        a, b = precision.array(v, dtype), jnp.asarray(v, dtype)
+        assert (a.dtype, a.weak_type, a.shape) == (b.dtype, b.weak_type, b.shape), (v, dtype)
+        assert np.asarray(a).tobytes() == np.asarray(b).tobytes(), (v, dtype)
+
+    compiles = []
+
+    def heard(event, duration, **_):
+        if event == "/jax/core/compile/backend_compile_duration":
+            compiles.append(duration)
+
+    cell = {"config": "tilt_hedral", "controller": "pid", "sim": {"duration": 0.5, "eval_start": 0.0, "dt": 0.002},
+            "perturbations": [{"kind": "servo_delay", "magnitude": 0.02, "reading": "lag"}, "mass", "bldc_error"]}
+    jax.clear_caches()  # what an earlier test converted is compiled again
+    jax.monitoring.register_event_duration_secs_listener(heard)
+    try:
+        engine.build(cell)
+    finally:
+        jax.monitoring.unregister_event_duration_listener(heard)
+    assert compiles == []
+
+
 def test_a_cell_without_sequences_compiles_none_and_flies_the_same_rows():
     """``sim.sequences`` False (the engine's choice for a cell whose kinds draw no disturbance
     sequence): the program holds no code for the two sequences (fewer threefry hashes in its
