@@ -92,7 +92,8 @@ def test_a_cells_inputs_are_converted_on_the_host_and_compile_nothing():
     floats = (0.1, 1 / 3, 1e-39, -0.0, float("inf"), float("nan"), [0.3, -2.5e-8, 4e38], 7, [2, 5])
     for v, dtype in [(v, d) for v in floats for d in (jnp.float32, jnp.float64)] + [
             (7, jnp.int32), ([250, 0, 3], jnp.int32), (True, bool), (0, bool)]:
-        a, b = precision.array(v, dtype), jnp.asarray(v, dtype)
+        with np.errstate(over="ignore"):  # 4e38 is inf in float32, as XLA converts it too
+            a, b = precision.array(v, dtype), jnp.asarray(v, dtype)
         assert (a.dtype, a.weak_type, a.shape) == (b.dtype, b.weak_type, b.shape), (v, dtype)
         assert np.asarray(a).tobytes() == np.asarray(b).tobytes(), (v, dtype)
 
