@@ -2,6 +2,7 @@
 
 A float64 cell (``sim.dtype: float64``), the feasibility maps and the MuJoCo checks run inside
 ``x64()``, which switches jax's x64 mode on for the current thread and restores it on exit.
+``array(value, dtype)`` makes a cell's arrays of its dtype on the host.
 """
 from __future__ import annotations
 
